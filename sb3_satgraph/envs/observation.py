@@ -1,0 +1,128 @@
+"""The padded graph observation of MODEL.md 7: a ``Dict`` of fixed-shape ``Box`` es.
+
+Only ``Box`` spaces: SB3 one-hot encodes ``Discrete`` / ``MultiDiscrete`` observations,
+which would wreck an edge index. Every value is float32; node indices are small integers,
+so float32 holds them exactly and the policy converts them back with ``.long()``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+
+from sb3_satgraph.world.world import SearchTrackWorld
+
+#: Node feature columns, thesis eq. 4.1.
+NODE_FEATURES = ("is_robot", "search_entropy", "target_xi", "is_abstract", "dx", "dy")
+NUM_NODE_FEATURES = len(NODE_FEATURES)
+IS_ROBOT, SEARCH_ENTROPY, TARGET_XI, IS_ABSTRACT, DX, DY = range(NUM_NODE_FEATURES)
+OBSERVATION_KEYS = ("x", "node_mask", "edge_index", "edge_mask", "robot", "neighbors", "action_mask")
+
+#: Fixed bounds of the unbounded features (``dx``, ``dy`` and ``target_xi``). They do not
+#: depend on the map, so that models load across map sizes; the env refuses a map whose
+#: features could exceed them (10^4 position scales, 10^4 bits of belief entropy).
+MAX_ABS_OFFSET = 1.0e4
+MAX_TARGET_XI = 1.0e4
+
+
+def default_max_nodes(grid_size: int) -> int:
+    """Rows for every lattice point of a ``grid_size`` map plus the abstract node."""
+    return grid_size * grid_size + 1
+
+
+def default_max_edges(grid_size: int) -> int:
+    """Directed edges of an obstacle-free ``grid_size`` lattice."""
+    return 4 * grid_size * (grid_size - 1)
+
+
+def observation_space(max_nodes: int, max_edges: int) -> spaces.Dict:
+    """The observation space for a given padding.
+
+    Its bounds do not depend on the map, so two environments with the same padding have
+    equal spaces and a model trained on one loads on the other.
+    """
+    off, xi = MAX_ABS_OFFSET, MAX_TARGET_XI
+    x_low = np.tile(np.array([0, 0, 0, 0, -off, -off], dtype=np.float32), (max_nodes, 1))
+    x_high = np.tile(np.array([1, 1, xi, 1, off, off], dtype=np.float32), (max_nodes, 1))
+    last = float(max_nodes - 1)
+    f32 = np.float32
+    return spaces.Dict(
+        {
+            "x": spaces.Box(x_low, x_high, dtype=f32),
+            "node_mask": spaces.Box(0.0, 1.0, (max_nodes,), dtype=f32),
+            "edge_index": spaces.Box(0.0, last, (2, max_edges), dtype=f32),
+            "edge_mask": spaces.Box(0.0, 1.0, (max_edges,), dtype=f32),
+            "robot": spaces.Box(0.0, last, (1,), dtype=f32),
+            "neighbors": spaces.Box(-1.0, last, (4,), dtype=f32),
+            "action_mask": spaces.Box(0.0, 1.0, (4,), dtype=f32),
+        }
+    )
+
+
+class ObservationBuilder:
+    """Serialises a :class:`SearchTrackWorld` into the padded observation.
+
+    Free nodes take rows ``0 .. N-1`` in the graph's node order and the abstract node row
+    ``N``; the rest is padding (all zeros, ``node_mask`` 0). Padded edges are ``(0, 0)``
+    with ``edge_mask`` 0.
+
+    Parameters
+    ----------
+    max_nodes, max_edges : int
+        The padding; :meth:`attach` raises if a map needs more.
+    position_scale : float
+        Metres that ``dx``, ``dy`` are divided by.
+    """
+
+    def __init__(self, max_nodes: int, max_edges: int, position_scale: float) -> None:
+        self.max_nodes = max_nodes
+        self.max_edges = max_edges
+        self.position_scale = position_scale
+        self._graph = None
+
+    def attach(self, world: SearchTrackWorld) -> None:
+        """Precompute what is fixed during an episode (call after every world reset)."""
+        graph = world.graph
+        if graph is self._graph:
+            return
+        n, e = graph.num_nodes, graph.num_edges
+        if n + 1 > self.max_nodes:
+            raise ValueError(
+                f"max_nodes={self.max_nodes} is too small: this map has {n} free nodes "
+                f"and needs max_nodes >= {n + 1}"
+            )
+        if e > self.max_edges:
+            raise ValueError(
+                f"max_edges={self.max_edges} is too small: this map has {e} directed edges"
+            )
+        self._graph = graph
+        self._n = n
+        self._positions = (graph.positions / self.position_scale).astype(np.float32)
+        self._template_x = np.zeros((self.max_nodes, NUM_NODE_FEATURES), dtype=np.float32)
+        self._template_x[n, IS_ABSTRACT] = 1.0
+        self._node_mask = np.zeros(self.max_nodes, dtype=np.float32)
+        self._node_mask[: n + 1] = 1.0
+        self._edge_index = np.zeros((2, self.max_edges), dtype=np.float32)
+        self._edge_index[:, :e] = graph.edge_index
+        self._edge_mask = np.zeros(self.max_edges, dtype=np.float32)
+        self._edge_mask[:e] = 1.0
+        self._neighbors = graph.neighbors.astype(np.float32)
+
+    def build(self, world: SearchTrackWorld) -> dict[str, np.ndarray]:
+        """A fresh observation dict (no array is shared with an earlier one)."""
+        n, robot = self._n, world.robot
+        x = self._template_x.copy()
+        x[robot, IS_ROBOT] = 1.0
+        x[:n, SEARCH_ENTROPY] = world.search_entropy
+        x[:n, TARGET_XI] = world.target_xi()
+        x[:n, DX:] = self._positions - self._positions[robot]
+        neighbors = self._neighbors[robot].copy()
+        return {
+            "x": x,
+            "node_mask": self._node_mask.copy(),
+            "edge_index": self._edge_index.copy(),
+            "edge_mask": self._edge_mask.copy(),
+            "robot": np.array([robot], dtype=np.float32),
+            "neighbors": neighbors,
+            "action_mask": (neighbors >= 0).astype(np.float32),
+        }

@@ -1,0 +1,212 @@
+"""The Gymnasium environment that exposes :class:`SearchTrackWorld`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_satgraph.envs.observation import (
+    MAX_ABS_OFFSET,
+    MAX_TARGET_XI,
+    ObservationBuilder,
+    default_max_edges,
+    default_max_nodes,
+    observation_space,
+)
+from sb3_satgraph.world.config import WorldConfig, _integer
+from sb3_satgraph.world.world import SearchTrackWorld
+
+
+class SATGraphEnv(gym.Env):
+    """Search for and track moving targets on the lattice graph of a map.
+
+    Every option of :class:`sb3_satgraph.world.WorldConfig` is a keyword argument
+    (``task``, ``grid_size``, ``obstacles``, ``num_targets``, ...), plus the ones below.
+
+    Parameters
+    ----------
+    max_nodes : int or None
+        Rows of the padded node features; default ``grid_size**2 + 1`` (exact for a user
+        map: its free nodes + 1). Pass one value, e.g. 442, to give 11x11, 15x15 and 21x21
+        maps the same observation space.
+    max_edges : int or None
+        Columns of the padded edge index; default the edges of an obstacle-free lattice
+        (exact for a user map).
+    render_mode : str or None
+        ``"rgb_array"`` or ``"human"`` (a matplotlib window).
+    render_cell_pixels : int
+        Pixels per lattice cell in rendered frames.
+    **world_options
+        Forwarded to :class:`~sb3_satgraph.world.WorldConfig`.
+
+    Notes
+    -----
+    Observation: a ``Dict`` of float32 ``Box`` es (MODEL.md 7), see
+    :mod:`sb3_satgraph.envs.observation`. Action: ``Discrete(4)``, 0 north (+row),
+    1 east, 2 south, 3 west; a masked action leaves the robot in place and sets
+    ``info["invalid_action"]``. ``action_masks()`` serves sb3-contrib's MaskablePPO.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 8}
+
+    def __init__(
+        self,
+        *,
+        max_nodes: int | None = None,
+        max_edges: int | None = None,
+        render_mode: str | None = None,
+        render_cell_pixels: int = 24,
+        **world_options: Any,
+    ) -> None:
+        unknown = set(world_options) - set(WorldConfig.__dataclass_fields__) - {"user_map"}
+        if unknown:
+            allowed = sorted(set(WorldConfig.__dataclass_fields__) - {"user_map"})
+            raise ValueError(
+                f"unknown option(s) {sorted(unknown)}; allowed: {allowed} and max_nodes, "
+                "max_edges, render_mode, render_cell_pixels"
+            )
+        self.config = WorldConfig(**world_options)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        g = self.config.grid_size
+        if self.config.user_map is not None:
+            from sb3_satgraph.world.graph import LatticeGraph
+            from sb3_satgraph.world.maps import largest_free_component
+
+            graph = LatticeGraph(largest_free_component(self.config.user_map), 1.0)
+            need_nodes, need_edges = graph.num_nodes + 1, graph.num_edges
+        else:
+            need_nodes, need_edges = default_max_nodes(g), default_max_edges(g)
+        self.max_nodes = need_nodes if max_nodes is None else _integer("max_nodes", max_nodes)
+        self.max_edges = need_edges if max_edges is None else _integer("max_edges", max_edges)
+        if self.max_nodes < need_nodes:
+            raise ValueError(
+                f"max_nodes={self.max_nodes} is smaller than this map needs: >= {need_nodes} "
+                f"({'free nodes' if self.config.user_map is not None else 'lattice points'}"
+                " + 1 abstract node)"
+            )
+        if self.max_edges < need_edges:
+            raise ValueError(
+                f"max_edges={self.max_edges} is smaller than this map needs: >= {need_edges}"
+            )
+        extent = (g - 1) * self.config.resolution / self.config.position_scale
+        if extent > MAX_ABS_OFFSET:
+            raise ValueError(
+                f"position_scale={self.config.position_scale} is too small for this map: "
+                f"offsets would reach {extent:.3g} > {MAX_ABS_OFFSET:g}"
+            )
+        if self.config.max_targets * np.log2(max(need_nodes, 2)) > MAX_TARGET_XI:
+            raise ValueError(
+                f"num_targets up to {self.config.max_targets} on {need_nodes} nodes could "
+                f"exceed the target_xi bound of {MAX_TARGET_XI:g} bits"
+            )
+        self.world = SearchTrackWorld(self.config)
+        self._builder = ObservationBuilder(
+            self.max_nodes, self.max_edges, self.config.position_scale
+        )
+        self.observation_space = observation_space(self.max_nodes, self.max_edges)
+        self.action_space = gym.spaces.Discrete(4)
+        self._renderer = None
+        self._figure = None
+        self._started = False
+
+    # ----------------------------------------------------------------------- gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Start an episode; the same ``seed`` gives the same map, start and targets."""
+        super().reset(seed=seed)
+        # One episode seed from the env's generator: the world spawns its independent
+        # streams (map, scenario, targets, detection) from it.
+        episode_seed = int(self.np_random.integers(2**63 - 1))
+        self.world.reset(episode_seed)
+        self._builder.attach(self.world)
+        self._started = True
+        self._invalid = False
+        if self.render_mode == "human":
+            self.render()
+        return self._builder.build(self.world), self._info()
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
+        """Move the robot one edge (MODEL.md 2)."""
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        try:
+            direction = int(action)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be an integer in 0..3, got {action!r}") from None
+        if not 0 <= direction < 4 or direction != action:
+            raise ValueError(f"action must be an integer in 0..3, got {action!r}")
+        result = self.world.step(direction)
+        self._invalid = result.invalid_action
+        if self.render_mode == "human":
+            self.render()
+        return (
+            self._builder.build(self.world),
+            result.reward,
+            result.terminated,
+            result.truncated,
+            self._info(),
+        )
+
+    def action_masks(self) -> np.ndarray:
+        """``(4,)`` bool mask of the valid directions (sb3-contrib's MaskablePPO)."""
+        return self.world.action_mask()
+
+    def render(self) -> np.ndarray | None:
+        """An RGB frame (``rgb_array``), or draw it in a window (``human``)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
+            return None
+        if not self._started:
+            raise RuntimeError("call reset() before render()")
+        if self._renderer is None:
+            from sb3_satgraph.envs.rendering import Renderer
+
+            self._renderer = Renderer()
+        frame = self._renderer.render(self.world)
+        if self.render_mode == "rgb_array":
+            return frame
+        self._show(frame)
+        return None
+
+    def close(self) -> None:
+        if self._figure is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self._figure)
+            self._figure = None
+
+    # -------------------------------------------------------------------- internals
+    def _show(self, frame: np.ndarray) -> None:
+        import matplotlib.pyplot as plt
+
+        if self._figure is None:
+            plt.ion()
+            self._figure, ax = plt.subplots()
+            ax.set_axis_off()
+            self._image = ax.imshow(frame)
+        else:
+            self._image.set_data(frame)
+        self._figure.canvas.draw_idle()
+        plt.pause(1.0 / self.metadata["render_fps"])
+
+    def _info(self) -> dict[str, Any]:
+        world = self.world
+        cells = world.graph.cells
+        return {
+            "search_entropy": world.search_entropy_total,
+            "track_entropy": world.track_entropy_total,
+            "n_discovered": world.n_discovered,
+            "num_targets": world.num_targets,
+            "robot": cells[world.robot].copy(),
+            "targets": cells[world.targets].reshape(-1, 2).copy(),
+            "invalid_action": self._invalid,
+            "step": world.t,
+        }

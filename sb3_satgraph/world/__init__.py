@@ -1,0 +1,14 @@
+"""The world model: maps, lattice graph, sensing and the maths of MODEL.md, with no Gymnasium."""
+
+from sb3_satgraph.world.config import WorldConfig, default_max_steps
+from sb3_satgraph.world.graph import DIRECTIONS, LatticeGraph
+from sb3_satgraph.world.world import SearchTrackWorld, StepResult
+
+__all__ = [
+    "DIRECTIONS",
+    "LatticeGraph",
+    "SearchTrackWorld",
+    "StepResult",
+    "WorldConfig",
+    "default_max_steps",
+]

@@ -1,0 +1,257 @@
+"""Validated configuration of the search-and-track world (MODEL.md sections 1-6).
+
+Every option of the environment that changes the world lives here, checked once, so that a
+bad value fails at construction with a ``ValueError`` naming the option and what is
+allowed, never later inside numpy.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from numbers import Integral, Real
+from typing import Any
+
+import numpy as np
+
+TASKS = ("search", "track", "sat")
+SEARCH_INITS = ("dense", "sparse", "mixed")
+GENERATED_MAPS = ("empty", "cluttered")
+
+DEFAULT_GRID_SIZE = 15
+
+# Thesis section 4.2.2 / MODEL.md 6: episode length of `search` and `sat` per lattice size.
+_MAX_STEPS_ANCHORS = {11: 200, 15: 800, 21: 2000}
+_TRACK_MAX_STEPS = 250
+
+
+def default_max_steps(task: str, grid_size: int) -> int:
+    """Default episode length of ``task`` on a ``grid_size`` lattice.
+
+    The thesis fixes 200 / 800 / 2000 steps for ``search`` and ``sat`` on 11x11 / 15x15 /
+    21x21 maps and 250 for ``track``. Other sizes interpolate linearly in the number of
+    lattice points between those anchors (and extrapolate along the nearest segment), with
+    at least 10 steps.
+    """
+    if task == "track":
+        return _TRACK_MAX_STEPS
+    if grid_size in _MAX_STEPS_ANCHORS:
+        return _MAX_STEPS_ANCHORS[grid_size]
+    sizes = sorted(_MAX_STEPS_ANCHORS)
+    area = np.array([s * s for s in sizes], dtype=float)
+    steps = np.array([_MAX_STEPS_ANCHORS[s] for s in sizes], dtype=float)
+    a = float(grid_size * grid_size)
+    if a < area[0]:
+        value = steps[0] + (a - area[0]) * (steps[1] - steps[0]) / (area[1] - area[0])
+    elif a > area[-1]:
+        value = steps[-1] + (a - area[-1]) * (steps[-1] - steps[-2]) / (area[-1] - area[-2])
+    else:
+        value = float(np.interp(a, area, steps))
+    return max(10, int(round(value)))
+
+
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise ValueError(f"{name} must be a real number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return value
+
+
+def _integer(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, Integral):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    return int(value)
+
+
+def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> str:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}, got {value!r}")
+    return value
+
+
+def parse_target_range(value: Any) -> tuple[int, int]:
+    """Normalise ``num_targets`` (an int, or an inclusive ``(low, high)`` range)."""
+    if isinstance(value, (tuple, list)):
+        if len(value) != 2:
+            raise ValueError(f"num_targets as a range must be (low, high), got {value!r}")
+        low, high = (_integer("num_targets", v) for v in value)
+    else:
+        low = high = _integer("num_targets", value)
+    if low < 0:
+        raise ValueError(f"num_targets must be >= 0, got {value!r}")
+    if high < low:
+        raise ValueError(f"num_targets range must have low <= high, got {value!r}")
+    return low, high
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Every option of the search-and-track world, validated on construction.
+
+    Parameters
+    ----------
+    task : str
+        ``"search"``, ``"track"`` or ``"sat"`` (MODEL.md 6).
+    grid_size : int or None
+        Side of the square lattice (>= 2). ``None``: 15 for generated maps, the map's own
+        size for a user map.
+    resolution : float
+        Lattice spacing in metres (> 0).
+    obstacles : str, numpy.ndarray or os.PathLike
+        ``"empty"``, ``"cluttered"``, a boolean occupancy array indexed ``[row, col]``
+        (true = occupied), or the path of a ``.txt`` (``.``/``#``) or image file.
+    obstacle_density : float
+        Fraction of the area covered by random obstacles on ``"cluttered"`` maps, in [0, 1).
+    num_targets : int or (int, int)
+        Number of targets, or an inclusive range drawn per episode.
+    sensor_range : float
+        Field-of-view radius in metres (> 0).
+    line_of_sight : bool
+        Drop field-of-view nodes hidden behind obstacles.
+    p_detect : float
+        Probability that a target in the field of view is detected, in (0, 1].
+    n_vel : int
+        Robot steps per target move (>= 1).
+    diffusion_coef : float
+        Search-map diffusion coefficient C, in [0, 1].
+    search_init : str
+        ``"dense"`` (H = 1 everywhere), ``"sparse"`` (H = 1 with probability
+        ``sparse_density``) or ``"mixed"`` (one of the two, drawn per episode).
+    sparse_density : float
+        rho of the sparse search map, in [0, 1].
+    w_search, w_track : float
+        Reward weights (>= 0).
+    reward_scale : float
+        Multiplies the reward (> 0); 1 leaves the entropy removed per step unchanged.
+    h_term : float
+        ``search`` terminates when every node's entropy is below this, in (0, 1].
+    max_steps : int or None
+        Episode length; ``None`` picks :func:`default_max_steps`.
+    position_scale : float
+        Metres that the ``dx``, ``dy`` features are divided by (> 0).
+    """
+
+    task: str = "sat"
+    grid_size: int | None = None
+    resolution: float = 5.5
+    obstacles: Any = "cluttered"
+    obstacle_density: float = 0.15
+    num_targets: Any = (1, 6)
+    sensor_range: float = 8.0
+    line_of_sight: bool = False
+    p_detect: float = 1.0
+    n_vel: int = 8
+    diffusion_coef: float = 0.7
+    search_init: str = "dense"
+    sparse_density: float = 0.05
+    w_search: float = 1.0
+    w_track: float = 1.0
+    reward_scale: float = 1.0
+    h_term: float = 0.1
+    max_steps: int | None = None
+    position_scale: float = 77.0
+    user_map: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # Local import: maps imports nothing from here, and config must stay importable alone.
+        from sb3_satgraph.world.maps import load_user_map
+
+        set_ = object.__setattr__
+        _choice("task", self.task, TASKS)
+        _choice("search_init", self.search_init, SEARCH_INITS)
+        set_(self, "resolution", _number("resolution", self.resolution))
+        if self.resolution <= 0:
+            raise ValueError(f"resolution must be > 0 metres, got {self.resolution}")
+
+        if isinstance(self.obstacles, str) and self.obstacles in GENERATED_MAPS:
+            grid_size = DEFAULT_GRID_SIZE if self.grid_size is None else self.grid_size
+        elif isinstance(self.obstacles, (str, os.PathLike, np.ndarray, list)):
+            user_map = load_user_map(self.obstacles)
+            if self.grid_size is not None and user_map.shape[0] != self.grid_size:
+                raise ValueError(
+                    f"obstacles: the user map is {user_map.shape[0]}x{user_map.shape[1]} but "
+                    f"grid_size={self.grid_size}; pass grid_size=None to use the map's size"
+                )
+            grid_size = user_map.shape[0]
+            set_(self, "user_map", user_map)
+        else:
+            raise ValueError(
+                "obstacles must be 'empty', 'cluttered', a boolean array or a path to a "
+                f".txt or image file, got {self.obstacles!r}"
+            )
+        grid_size = _integer("grid_size", grid_size)
+        if grid_size < 2:
+            raise ValueError(f"grid_size must be >= 2, got {grid_size}")
+        set_(self, "grid_size", grid_size)
+
+        density = _number("obstacle_density", self.obstacle_density)
+        if not 0.0 <= density < 1.0:
+            raise ValueError(f"obstacle_density must be in [0, 1), got {density}")
+        set_(self, "obstacle_density", density)
+        set_(self, "num_targets", parse_target_range(self.num_targets))
+
+        sensor_range = _number("sensor_range", self.sensor_range)
+        if sensor_range <= 0:
+            raise ValueError(f"sensor_range must be > 0 metres, got {sensor_range}")
+        set_(self, "sensor_range", sensor_range)
+        if not isinstance(self.line_of_sight, (bool, np.bool_)):
+            raise ValueError(f"line_of_sight must be True or False, got {self.line_of_sight!r}")
+        set_(self, "line_of_sight", bool(self.line_of_sight))
+
+        p_detect = _number("p_detect", self.p_detect)
+        if not 0.0 < p_detect <= 1.0:
+            raise ValueError(f"p_detect must be in (0, 1], got {p_detect}")
+        set_(self, "p_detect", p_detect)
+        n_vel = _integer("n_vel", self.n_vel)
+        if n_vel < 1:
+            raise ValueError(f"n_vel must be >= 1, got {n_vel}")
+        set_(self, "n_vel", n_vel)
+        coef = _number("diffusion_coef", self.diffusion_coef)
+        if not 0.0 <= coef <= 1.0:
+            raise ValueError(f"diffusion_coef must be in [0, 1], got {coef}")
+        set_(self, "diffusion_coef", coef)
+        rho = _number("sparse_density", self.sparse_density)
+        if not 0.0 <= rho <= 1.0:
+            raise ValueError(f"sparse_density must be in [0, 1], got {rho}")
+        set_(self, "sparse_density", rho)
+        for name in ("w_search", "w_track"):
+            w = _number(name, getattr(self, name))
+            if w < 0:
+                raise ValueError(f"{name} must be >= 0, got {w}")
+            set_(self, name, w)
+        scale = _number("reward_scale", self.reward_scale)
+        if scale <= 0:
+            raise ValueError(f"reward_scale must be > 0, got {scale}")
+        set_(self, "reward_scale", scale)
+        h_term = _number("h_term", self.h_term)
+        if not 0.0 < h_term <= 1.0:
+            raise ValueError(f"h_term must be in (0, 1], got {h_term}")
+        set_(self, "h_term", h_term)
+        pos_scale = _number("position_scale", self.position_scale)
+        if pos_scale <= 0:
+            raise ValueError(f"position_scale must be > 0 metres, got {pos_scale}")
+        set_(self, "position_scale", pos_scale)
+        if self.max_steps is None:
+            set_(self, "max_steps", default_max_steps(self.task, grid_size))
+        else:
+            max_steps = _integer("max_steps", self.max_steps)
+            if max_steps < 1:
+                raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+            set_(self, "max_steps", max_steps)
+
+    @property
+    def max_targets(self) -> int:
+        """Largest number of targets an episode can have."""
+        return self.num_targets[1]
+
+    @property
+    def max_free_nodes(self) -> int:
+        """Upper bound on the free nodes of any episode's map."""
+        if self.user_map is not None:
+            from sb3_satgraph.world.maps import largest_free_component
+
+            return int((~largest_free_component(self.user_map)).sum())
+        return self.grid_size * self.grid_size

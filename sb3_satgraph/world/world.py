@@ -1,0 +1,203 @@
+"""The search-and-track world: state and dynamics of one episode (MODEL.md 1-6).
+
+Independent of Gymnasium: :class:`SearchTrackWorld` is driven by ``reset(seed)`` and
+``step(action)``; :mod:`sb3_satgraph.envs` wraps it into an environment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sb3_satgraph.world import model
+from sb3_satgraph.world.config import WorldConfig
+from sb3_satgraph.world.graph import LatticeGraph
+from sb3_satgraph.world.maps import cluttered_map, empty_map, largest_free_component
+from sb3_satgraph.world.sensing import field_of_view
+
+#: Independent random streams of one episode, each spawned from the episode seed. The
+#: targets have their own stream (MODEL.md 3, common random numbers): whatever the robot
+#: does, the same seed gives the same target trajectories.
+_STREAMS = ("map", "scenario", "targets", "detection")
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """Outcome of one :meth:`SearchTrackWorld.step`."""
+
+    reward: float
+    terminated: bool
+    truncated: bool
+    invalid_action: bool
+
+
+class SearchTrackWorld:
+    """One robot searching for and tracking random-walking targets on a lattice graph.
+
+    Parameters
+    ----------
+    config : WorldConfig
+        The validated options.
+
+    Attributes
+    ----------
+    graph : LatticeGraph
+        This episode's graph (rebuilt on every reset for generated maps).
+    robot : int
+        The robot's node.
+    targets : numpy.ndarray
+        ``(M,)`` true nodes of the targets.
+    known : numpy.ndarray
+        ``(M,)`` bool, targets discovered so far.
+    search_entropy : numpy.ndarray
+        ``(N,)`` search map H in bits.
+    beliefs : numpy.ndarray
+        ``(M, N)`` beliefs; rows of undiscovered targets are zero.
+    belief_entropies : numpy.ndarray
+        ``(M,)`` entropy of each belief in bits (0 for undiscovered targets).
+    fov_nodes : numpy.ndarray
+        Nodes seen at the last sensing.
+    t : int
+        Steps taken in this episode.
+    """
+
+    def __init__(self, config: WorldConfig) -> None:
+        self.config = config
+        self._user_graph: LatticeGraph | None = None
+        self._user_fov = None
+        if config.user_map is not None:
+            occupied = largest_free_component(config.user_map)
+            self._user_graph = LatticeGraph(occupied, config.resolution)
+            self._user_fov = field_of_view(
+                self._user_graph, config.sensor_range, config.line_of_sight
+            )
+        self.graph: LatticeGraph | None = None
+
+    # ----------------------------------------------------------------------------- reset
+    def reset(self, seed: int | np.random.SeedSequence) -> None:
+        """Start a new episode fully determined by ``seed``."""
+        cfg = self.config
+        sequence = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        rngs = dict(zip(_STREAMS, (np.random.default_rng(s) for s in sequence.spawn(4))))
+        self._target_rng = rngs["targets"]
+        self._detection_rng = rngs["detection"]
+
+        if self._user_graph is not None:
+            self.graph, self._fov = self._user_graph, self._user_fov
+        else:
+            if cfg.obstacles == "empty":
+                occupied = empty_map(cfg.grid_size)
+            else:
+                occupied = cluttered_map(cfg.grid_size, cfg.obstacle_density, rngs["map"])
+            self.graph = LatticeGraph(occupied, cfg.resolution)
+            self._fov = field_of_view(self.graph, cfg.sensor_range, cfg.line_of_sight)
+        n = self.graph.num_nodes
+
+        scenario = rngs["scenario"]
+        low, high = cfg.num_targets
+        self.num_targets = int(scenario.integers(low, high + 1))
+        self.robot = int(scenario.integers(n))
+        self.search_init = cfg.search_init
+        if cfg.search_init == "mixed":
+            self.search_init = ("sparse", "dense")[int(scenario.integers(2))]
+        if cfg.task == "track":
+            # Every target is known: no undiscovered target can be anywhere.
+            self.search_entropy = np.zeros(n)
+        elif self.search_init == "dense":
+            self.search_entropy = np.ones(n)
+        else:
+            self.search_entropy = (scenario.random(n) < cfg.sparse_density).astype(np.float64)
+
+        m = self.num_targets
+        self.targets = self._target_rng.integers(n, size=m).astype(np.int64)
+        self.beliefs = np.zeros((m, n))
+        self.known = np.zeros(m, dtype=bool)
+        if cfg.task == "track":
+            self.known[:] = True
+            self.beliefs[np.arange(m), self.targets] = 1.0
+        self.t = 0
+        self.ever_detected = self.known.copy()
+        self._sense()
+        self.search_entropy_total = float(self.search_entropy.sum())
+        self.belief_entropies = model.belief_entropy(self.beliefs)
+        self.track_entropy_total = float(self.belief_entropies.sum())
+        self.initial_search_entropy = self.search_entropy_total
+
+    # ------------------------------------------------------------------------------ step
+    def step(self, action: int) -> StepResult:
+        """Advance one robot move, in the order of MODEL.md 2."""
+        cfg = self.config
+        search_before = self.search_entropy_total
+        track_before = self.track_entropy_total
+
+        nxt = int(self.graph.neighbors[self.robot, action])
+        invalid = nxt < 0
+        if not invalid:
+            self.robot = nxt
+
+        if (self.t + 1) % cfg.n_vel == 0:
+            self._target_tick()
+        self._sense()
+        self.t += 1
+
+        self.search_entropy_total = float(self.search_entropy.sum())
+        self.belief_entropies = model.belief_entropy(self.beliefs)
+        self.track_entropy_total = float(self.belief_entropies.sum())
+
+        reward = 0.0
+        if cfg.task != "track":
+            reward += cfg.w_search * (search_before - self.search_entropy_total)
+        if cfg.task != "search":
+            reward += cfg.w_track * (track_before - self.track_entropy_total)
+        terminated = cfg.task == "search" and bool(self.search_entropy.max() < cfg.h_term)
+        truncated = not terminated and self.t >= cfg.max_steps
+        return StepResult(reward * cfg.reward_scale, terminated, truncated, bool(invalid))
+
+    def _target_tick(self) -> None:
+        draws = self._target_rng.integers(5, size=self.num_targets)
+        moving = draws > 0
+        self.targets = np.where(
+            moving, self.graph.move(self.targets, np.maximum(draws - 1, 0)), self.targets
+        )
+        if self.config.task != "track":
+            self.search_entropy = model.diffuse_search_map(
+                self.search_entropy, self.graph.mean_adjacency, self.config.diffusion_coef
+            )
+        if self.known.any():
+            self.beliefs = model.predict_beliefs(self.beliefs, self.graph.transition_t)
+
+    def _sense(self) -> None:
+        fov = self._fov
+        self.fov_nodes = fov.indices[fov.indptr[self.robot] : fov.indptr[self.robot + 1]]
+        in_view = np.zeros(self.graph.num_nodes, dtype=bool)
+        in_view[self.fov_nodes] = True
+        seen = in_view[self.targets]
+        if self.config.p_detect < 1.0:
+            # One draw per target every step, whether in view or not, keeps the stream
+            # aligned across agents (common random numbers for detection too).
+            seen &= self._detection_rng.random(self.num_targets) < self.config.p_detect
+        detected_at = np.where(seen, self.targets, -1)
+        self.search_entropy[self.fov_nodes] = 0.0
+        self.known |= seen
+        self.ever_detected |= seen
+        if self.known.any():
+            self.beliefs = model.update_beliefs(
+                self.beliefs, self.known, self.fov_nodes, detected_at, self.config.p_detect
+            )
+
+    # ------------------------------------------------------------------------- queries
+    @property
+    def n_discovered(self) -> int:
+        """Targets discovered so far (all of them in ``track``)."""
+        return int(self.known.sum())
+
+    def action_mask(self) -> np.ndarray:
+        """``(4,)`` bool, true for each direction with a free neighbour."""
+        return self.graph.neighbors[self.robot] >= 0
+
+    def target_xi(self) -> np.ndarray:
+        """``xi_k = sum_j H(B_j) [p_jk > 0]`` over discovered targets (thesis eq. 4.2)."""
+        if not self.known.any():
+            return np.zeros(self.graph.num_nodes)
+        return self.belief_entropies @ (self.beliefs > 0)
