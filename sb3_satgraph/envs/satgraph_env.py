@@ -112,6 +112,9 @@ class SATGraphEnv(gym.Env):
         )
         self.observation_space = observation_space(self.max_nodes, self.max_edges)
         self.action_space = gym.spaces.Discrete(4)
+        self._cell_pixels = _integer("render_cell_pixels", render_cell_pixels)
+        if self._cell_pixels < 4:
+            raise ValueError(f"render_cell_pixels must be >= 4, got {self._cell_pixels}")
         self._renderer = None
         self._figure = None
         self._started = False
@@ -169,7 +172,7 @@ class SATGraphEnv(gym.Env):
         if self._renderer is None:
             from sb3_satgraph.envs.rendering import Renderer
 
-            self._renderer = Renderer()
+            self._renderer = Renderer(self._cell_pixels)
         frame = self._renderer.render(self.world)
         if self.render_mode == "rgb_array":
             return frame
@@ -206,7 +209,7 @@ class SATGraphEnv(gym.Env):
             "n_discovered": world.n_discovered,
             "num_targets": world.num_targets,
             "robot": cells[world.robot].copy(),
-            "targets": cells[world.targets].reshape(-1, 2).copy(),
+            "targets": cells[world.targets].reshape(-1, 2),
             "invalid_action": self._invalid,
             "step": world.t,
         }

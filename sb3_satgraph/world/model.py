@@ -7,8 +7,13 @@ them keeps a copy. Every function takes the operators it needs (``mean_adjacency
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.sparse as sp
+from scipy import special
+
+_LN2 = math.log(2.0)
 
 
 def belief_entropy(beliefs: np.ndarray) -> np.ndarray:
@@ -16,9 +21,7 @@ def belief_entropy(beliefs: np.ndarray) -> np.ndarray:
 
     ``0 log 0`` is taken as 0, so an all-zero row (an undiscovered target) has entropy 0.
     """
-    logs = np.zeros_like(beliefs)
-    np.log2(beliefs, out=logs, where=beliefs > 0)
-    return -(beliefs * logs).sum(axis=-1)
+    return special.entr(beliefs).sum(axis=-1) / _LN2
 
 
 def diffuse_search_map(
@@ -58,7 +61,7 @@ def update_beliefs(
     Parameters
     ----------
     beliefs : numpy.ndarray
-        ``(M, N)`` beliefs; rows of unknown targets are ignored (and returned as zeros).
+        ``(M, N)`` beliefs; rows of unknown targets must be zero.
     known : numpy.ndarray
         ``(M,)`` bool, targets discovered before or by this sensing.
     fov_nodes : numpy.ndarray
@@ -72,25 +75,34 @@ def update_beliefs(
     Returns
     -------
     numpy.ndarray
-        New ``(M, N)`` beliefs: a detected target is one-hot at its node; any other known
-        target loses the field of view's mass and is renormalised, or becomes uniform
-        outside the field of view when no mass is left.
+        The ``(M, N)`` beliefs after the update: a detected target is one-hot at its node;
+        any other known target loses the field of view's mass and is renormalised, or
+        becomes uniform outside the field of view when no mass is left. When nothing
+        changes, ``beliefs`` itself is returned (never modified in place), so callers can
+        skip recomputing what depends on it.
     """
-    out = np.where(known[:, None], beliefs, 0.0)
-    out[:, fov_nodes] *= 1.0 - p_detect
+    is_detected = detected_at >= 0
+    in_view = beliefs[:, fov_nodes]
+    missed = known & ~is_detected & (in_view.sum(axis=1) > 0.0)
+    any_detected = is_detected.any()
+    if not any_detected and not missed.any():
+        return beliefs  # nothing seen, nothing to learn: the beliefs are unchanged
+    out = beliefs.copy()
+    # Rows with no mass in view are unchanged by this; detected rows are overwritten below.
+    out[:, fov_nodes] = in_view * (1.0 - p_detect)
     total = out.sum(axis=1)
-    exhausted = known & (total <= 0.0)
-    np.divide(out, total[:, None], out=out, where=total[:, None] > 0.0)
+    exhausted = missed & (total <= 0.0)
+    out /= np.where(total > 0.0, total, 1.0)[:, None]
     if exhausted.any():
         outside = np.ones(beliefs.shape[1])
         outside[fov_nodes] = 0.0
         if outside.sum() == 0.0:  # the field of view covers the map: nothing else to hold
             outside[:] = 1.0
         out[exhausted] = outside / outside.sum()
-    detected = np.flatnonzero(detected_at >= 0)
-    if len(detected):
-        out[detected] = 0.0
-        out[detected, detected_at[detected]] = 1.0
+    if any_detected:
+        rows = is_detected.nonzero()[0]
+        out[rows] = 0.0
+        out[rows, detected_at[rows]] = 1.0
     return out
 
 

@@ -58,6 +58,8 @@ class SearchTrackWorld:
         ``(M,)`` entropy of each belief in bits (0 for undiscovered targets).
     fov_nodes : numpy.ndarray
         Nodes seen at the last sensing.
+    detected_at : numpy.ndarray
+        ``(M,)`` node where each target was detected at the last sensing, -1 if not.
     t : int
         Steps taken in this episode.
     """
@@ -117,11 +119,11 @@ class SearchTrackWorld:
             self.known[:] = True
             self.beliefs[np.arange(m), self.targets] = 1.0
         self.t = 0
-        self.ever_detected = self.known.copy()
+        # Dense look-up "is node b seen from node k" for small maps; CSR rows otherwise.
+        self._fov_dense = self._fov.toarray() if n <= 4096 else None
+        self._beliefs_changed()
         self._sense()
         self.search_entropy_total = float(self.search_entropy.sum())
-        self.belief_entropies = model.belief_entropy(self.beliefs)
-        self.track_entropy_total = float(self.belief_entropies.sum())
         self.initial_search_entropy = self.search_entropy_total
 
     # ------------------------------------------------------------------------------ step
@@ -140,10 +142,7 @@ class SearchTrackWorld:
             self._target_tick()
         self._sense()
         self.t += 1
-
         self.search_entropy_total = float(self.search_entropy.sum())
-        self.belief_entropies = model.belief_entropy(self.beliefs)
-        self.track_entropy_total = float(self.belief_entropies.sum())
 
         reward = 0.0
         if cfg.task != "track":
@@ -166,25 +165,37 @@ class SearchTrackWorld:
             )
         if self.known.any():
             self.beliefs = model.predict_beliefs(self.beliefs, self.graph.transition_t)
+            self._beliefs_changed()
+
+    def _beliefs_changed(self) -> None:
+        # Entropies and xi are read every step but change only with the beliefs: cache them.
+        self.belief_entropies = model.belief_entropy(self.beliefs)
+        self.track_entropy_total = float(self.belief_entropies.sum())
+        self._xi = None
 
     def _sense(self) -> None:
         fov = self._fov
         self.fov_nodes = fov.indices[fov.indptr[self.robot] : fov.indptr[self.robot + 1]]
-        in_view = np.zeros(self.graph.num_nodes, dtype=bool)
-        in_view[self.fov_nodes] = True
-        seen = in_view[self.targets]
+        if self._fov_dense is not None:
+            seen = self._fov_dense[self.robot, self.targets]
+        else:
+            in_view = np.zeros(self.graph.num_nodes, dtype=bool)
+            in_view[self.fov_nodes] = True
+            seen = in_view[self.targets]
         if self.config.p_detect < 1.0:
             # One draw per target every step, whether in view or not, keeps the stream
             # aligned across agents (common random numbers for detection too).
             seen &= self._detection_rng.random(self.num_targets) < self.config.p_detect
-        detected_at = np.where(seen, self.targets, -1)
+        self.detected_at = detected_at = np.where(seen, self.targets, -1)
         self.search_entropy[self.fov_nodes] = 0.0
         self.known |= seen
-        self.ever_detected |= seen
         if self.known.any():
-            self.beliefs = model.update_beliefs(
+            updated = model.update_beliefs(
                 self.beliefs, self.known, self.fov_nodes, detected_at, self.config.p_detect
             )
+            if updated is not self.beliefs:
+                self.beliefs = updated
+                self._beliefs_changed()
 
     # ------------------------------------------------------------------------- queries
     @property
@@ -198,6 +209,6 @@ class SearchTrackWorld:
 
     def target_xi(self) -> np.ndarray:
         """``xi_k = sum_j H(B_j) [p_jk > 0]`` over discovered targets (thesis eq. 4.2)."""
-        if not self.known.any():
-            return np.zeros(self.graph.num_nodes)
-        return self.belief_entropies @ (self.beliefs > 0)
+        if self._xi is None:
+            self._xi = self.belief_entropies @ (self.beliefs > 0)
+        return self._xi
