@@ -102,7 +102,7 @@ def _rollout(env_id, seed, policy_seed, steps, **options):
 def test_same_seed_same_episode():
     a = _rollout("SATGraph-SAT-v0", seed=42, policy_seed=1, steps=200)
     b = _rollout("SATGraph-SAT-v0", seed=42, policy_seed=1, steps=200)
-    for oa, ob in zip(a[0], b[0]):
+    for oa, ob in zip(a[0], b[0], strict=False):
         for key in oa:
             assert np.array_equal(oa[key], ob[key])
     assert np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])
@@ -167,18 +167,26 @@ def test_task_specific_terms(rng):
 
 
 def test_search_terminates_exactly_below_h_term():
-    env = SATGraphEnv(task="search", grid_size=5, obstacles="empty", num_targets=0,
-                      diffusion_coef=0.0, max_steps=100)
+    env = SATGraphEnv(
+        task="search",
+        grid_size=5,
+        obstacles="empty",
+        num_targets=0,
+        diffusion_coef=0.0,
+        max_steps=100,
+    )
     obs, _ = env.reset(seed=0)
     # Boustrophedon over the 5x5 map: with C = 0 every visited 3x3 block stays at 0.
     plan = [2] * 4 + [3] * 4 + [0] * 4 + [1] * 2 + [2] * 4 + [1] * 2 + [0] * 4
-    for step, action in enumerate(plan * 2):
+    taken = 0
+    for action in plan * 2:
         obs, _, terminated, truncated, _ = env.step(action)
+        taken += 1
         assert terminated == (env.world.search_entropy.max() < 0.1)
         assert not truncated
         if terminated:
             break
-    assert terminated and step < len(plan)
+    assert terminated and taken <= len(plan)
 
 
 def test_truncation_at_max_steps():
@@ -220,8 +228,9 @@ def test_one_padding_serves_several_map_sizes():
 
 
 def test_render_rgb_array_shape_and_content():
-    env = SATGraphEnv(task="sat", num_targets=2, grid_size=9, render_mode="rgb_array",
-                      render_cell_pixels=10)
+    env = SATGraphEnv(
+        task="sat", num_targets=2, grid_size=9, render_mode="rgb_array", render_cell_pixels=10
+    )
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (90, 90, 3) and frame.dtype == np.uint8

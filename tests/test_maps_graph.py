@@ -56,7 +56,7 @@ def test_edges_directions_and_positions(rng):
     grid = cluttered_map(9, 0.2, rng)
     graph = LatticeGraph(grid, 5.5)
     src, dst = graph.edge_index
-    pairs = set(zip(src.tolist(), dst.tolist()))
+    pairs = set(zip(src.tolist(), dst.tolist(), strict=False))
     assert all((b, a) in pairs for a, b in pairs)
     steps = graph.cells[dst] - graph.cells[src]
     assert (np.abs(steps).sum(axis=1) == 1).all()

@@ -98,8 +98,14 @@ def test_one_target_belief_equals_brute_force_bayes(p_detect):
     occupied = np.zeros((3, 3), dtype=bool)
     occupied[2, 2] = True
     world = make_world(
-        11, task="track", obstacles=occupied, num_targets=1, n_vel=1,
-        sensor_range=1.0, resolution=1.0, p_detect=p_detect,
+        11,
+        task="track",
+        obstacles=occupied,
+        num_targets=1,
+        n_vel=1,
+        sensor_range=1.0,
+        resolution=1.0,
+        p_detect=p_detect,
     )
     graph = world.graph
     kernel = _walk_kernel(occupied, graph)
@@ -135,8 +141,14 @@ def test_one_target_belief_equals_brute_force_bayes(p_detect):
 def test_target_moves_match_the_transition_matrix():
     """Chi-square goodness of fit of simulated moves to each row of T (fixed seed)."""
     world = make_world(
-        2024, task="sat", grid_size=6, obstacles="cluttered", obstacle_density=0.2,
-        num_targets=3000, n_vel=1, sensor_range=0.1,
+        2024,
+        task="sat",
+        grid_size=6,
+        obstacles="cluttered",
+        obstacle_density=0.2,
+        num_targets=3000,
+        n_vel=1,
+        sensor_range=0.1,
     )
     graph = world.graph
     counts = np.zeros((graph.num_nodes, graph.num_nodes))

@@ -16,7 +16,15 @@ from sb3_satgraph.world.world import SearchTrackWorld
 NODE_FEATURES = ("is_robot", "search_entropy", "target_xi", "is_abstract", "dx", "dy")
 NUM_NODE_FEATURES = len(NODE_FEATURES)
 IS_ROBOT, SEARCH_ENTROPY, TARGET_XI, IS_ABSTRACT, DX, DY = range(NUM_NODE_FEATURES)
-OBSERVATION_KEYS = ("x", "node_mask", "edge_index", "edge_mask", "robot", "neighbors", "action_mask")
+OBSERVATION_KEYS = (
+    "x",
+    "node_mask",
+    "edge_index",
+    "edge_mask",
+    "robot",
+    "neighbors",
+    "action_mask",
+)
 
 #: Fixed bounds of the unbounded features (``dx``, ``dy`` and ``target_xi``). They do not
 #: depend on the map, so that models load across map sizes; the env refuses a map whose

@@ -80,8 +80,12 @@ class SearchTrackWorld:
     def reset(self, seed: int | np.random.SeedSequence) -> None:
         """Start a new episode fully determined by ``seed``."""
         cfg = self.config
-        sequence = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-        rngs = dict(zip(_STREAMS, (np.random.default_rng(s) for s in sequence.spawn(4))))
+        sequence = (
+            seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        )
+        rngs = dict(
+            zip(_STREAMS, (np.random.default_rng(s) for s in sequence.spawn(4)), strict=True)
+        )
         self._target_rng = rngs["targets"]
         self._detection_rng = rngs["detection"]
 
