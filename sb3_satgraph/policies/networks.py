@@ -1,0 +1,177 @@
+"""The graph networks of MODEL.md 8 (thesis section 4.1.2, Figure 4.3) and its ablations.
+
+Every encoder maps a decoded batch (:func:`~sb3_satgraph.policies.decode.decode_observation`)
+to place-node and abstract-node embeddings; :class:`SATGraphNetwork` scores the robot's
+neighbours from them and builds the critic's input.
+"""
+
+from __future__ import annotations
+
+import torch as th
+from torch import nn
+from torch_geometric.data import HeteroData
+from torch_geometric.nn import GATv2Conv, GCNConv, HeteroConv
+from torch_geometric.nn.conv.gcn_conv import gcn_norm
+from torch_geometric.utils import scatter
+
+from sb3_satgraph.envs.observation import NUM_NODE_FEATURES
+from sb3_satgraph.policies.decode import (
+    ABSTRACT,
+    NEIGHBOR_TO_ABSTRACT,
+    PLACE,
+    PLACE_TO_ABSTRACT,
+    PLACE_TO_PLACE,
+)
+
+GNN_TYPES = ("hetero", "gcn", "static_attention")
+NUM_LAYERS = 3
+#: Logit of a masked direction: -inf would make 0 * log(0) = NaN in the entropy term.
+MASKED_LOGIT = -1e8
+
+
+def _normalized_adjacency(edge_index: th.Tensor, num_nodes: int) -> th.Tensor:
+    """``D^-1/2 (A + I) D^-1/2`` as a sparse CSR matrix, computed once per batch.
+
+    GCNConv would recompute this normalisation in each of the three layers (``cached``
+    is wrong here: the graph changes with every batch); here all layers share it, and a
+    sparse matrix makes each layer one ``spmm`` instead of a gather and a scatter.
+    """
+    index, weight = gcn_norm(edge_index, None, num_nodes, add_self_loops=True)
+    # GCNConv aggregates messages from sources into targets: row = target, col = source.
+    adjacency = th.sparse_coo_tensor(
+        th.stack([index[1], index[0]]), weight, (num_nodes, num_nodes)
+    )
+    return adjacency.coalesce().to_sparse_csr()
+
+
+class HeteroGraphEncoder(nn.Module):
+    """Place nodes with GCNConv, the abstract node with GATv2Conv (thesis Figure 4.3).
+
+    Layers 1 and 2: ``place -> place`` GCNConv and ``robot's neighbours -> abstract``
+    GATv2Conv; layer 3: ``place -> place`` GCNConv and ``every place -> abstract``
+    GATv2Conv. With ``local_attention=False`` (the static-attention ablation) layers 1 and
+    2 do not update the abstract node, so layer 3's attention query is always the same.
+
+    Parameters
+    ----------
+    hidden_dim : int
+        Width of every embedding.
+    local_attention : bool
+        Keep the neighbour -> abstract attention of layers 1 and 2.
+    heads : int
+        Attention heads of every GATv2Conv (averaged, so the width stays ``hidden_dim``).
+    """
+
+    def __init__(self, hidden_dim: int = 64, local_attention: bool = True, heads: int = 1):
+        super().__init__()
+        self.local_attention = local_attention
+        self.layers = nn.ModuleList()
+        place_dim = abstract_dim = NUM_NODE_FEATURES
+        for layer in range(NUM_LAYERS):
+            convs: dict = {
+                PLACE_TO_PLACE: GCNConv(place_dim, hidden_dim, normalize=False),
+            }
+            attention = (place_dim, abstract_dim), hidden_dim
+            gat = dict(heads=heads, concat=False, add_self_loops=False)
+            if layer < NUM_LAYERS - 1 and local_attention:
+                convs[NEIGHBOR_TO_ABSTRACT] = GATv2Conv(*attention, **gat)
+                abstract_dim = hidden_dim
+            elif layer == NUM_LAYERS - 1:
+                convs[PLACE_TO_ABSTRACT] = GATv2Conv(*attention, **gat)
+                abstract_dim = hidden_dim
+            self.layers.append(HeteroConv(convs, aggr="sum"))
+            place_dim = hidden_dim
+
+    def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
+        num_places = data[PLACE].num_nodes
+        adjacency = _normalized_adjacency(data[PLACE_TO_PLACE].edge_index, num_places)
+        x_dict = {PLACE: data[PLACE].x, ABSTRACT: data[ABSTRACT].x}
+        edge_index_dict = {
+            PLACE_TO_PLACE: adjacency,
+            NEIGHBOR_TO_ABSTRACT: data[NEIGHBOR_TO_ABSTRACT].edge_index,
+            PLACE_TO_ABSTRACT: data[PLACE_TO_ABSTRACT].edge_index,
+        }
+        for depth, layer in enumerate(self.layers):
+            out = layer(x_dict, edge_index_dict)
+            if depth < NUM_LAYERS - 1:
+                out = {key: th.relu(value) for key, value in out.items()}
+            x_dict = {**x_dict, **out}
+        return x_dict[PLACE], x_dict[ABSTRACT]
+
+
+class HomogeneousGCNEncoder(nn.Module):
+    """The GCN ablation: the abstract node is an ordinary node, three GCNConv layers.
+
+    The abstract node is joined both ways to every place node and every edge is of one
+    kind (thesis section 5.1.2, after Ravichandran et al.).
+    """
+
+    def __init__(self, hidden_dim: int = 64):
+        super().__init__()
+        dims = [NUM_NODE_FEATURES] + [hidden_dim] * NUM_LAYERS
+        self.layers = nn.ModuleList(
+            GCNConv(dims[i], dims[i + 1], normalize=False) for i in range(NUM_LAYERS)
+        )
+
+    def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
+        num_places = data[PLACE].num_nodes
+        to_abstract = data[PLACE_TO_ABSTRACT].edge_index.clone()
+        to_abstract[1] += num_places  # abstract nodes follow the place nodes
+        edge_index = th.cat(
+            [data[PLACE_TO_PLACE].edge_index, to_abstract, to_abstract.flip(0)], dim=1
+        )
+        num_nodes = num_places + data[ABSTRACT].num_nodes
+        adjacency = _normalized_adjacency(edge_index, num_nodes)
+        h = th.cat([data[PLACE].x, data[ABSTRACT].x])
+        for depth, layer in enumerate(self.layers):
+            h = layer(h, adjacency)
+            if depth < NUM_LAYERS - 1:
+                h = th.relu(h)
+        return h[:num_places], h[num_places:]
+
+
+class SATGraphNetwork(nn.Module):
+    """Encoder, shared neighbour-scoring MLP and critic input.
+
+    Each of the robot's neighbours is scored from its embedding concatenated with the
+    abstract node's; masked directions get :data:`MASKED_LOGIT`. The critic reads the
+    abstract embedding and the mean of the place embeddings.
+
+    Parameters
+    ----------
+    gnn : str
+        ``"hetero"`` (ours), ``"gcn"`` or ``"static_attention"``.
+    hidden_dim : int
+        Width of every embedding.
+    heads : int
+        Attention heads of the GATv2Conv layers.
+    """
+
+    def __init__(self, gnn: str = "hetero", hidden_dim: int = 64, heads: int = 1):
+        super().__init__()
+        if gnn not in GNN_TYPES:
+            raise ValueError(f"gnn must be one of {GNN_TYPES}, got {gnn!r}")
+        if not isinstance(hidden_dim, int) or hidden_dim < 1:
+            raise ValueError(f"hidden_dim must be a positive integer, got {hidden_dim!r}")
+        if not isinstance(heads, int) or heads < 1:
+            raise ValueError(f"heads must be a positive integer, got {heads!r}")
+        self.gnn = gnn
+        self.hidden_dim = hidden_dim
+        if gnn == "gcn":
+            self.encoder: nn.Module = HomogeneousGCNEncoder(hidden_dim)
+        else:
+            self.encoder = HeteroGraphEncoder(hidden_dim, gnn == "hetero", heads)
+        self.score = nn.Sequential(
+            nn.Linear(2 * hidden_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, 1)
+        )
+        self.critic = nn.Sequential(nn.Linear(2 * hidden_dim, hidden_dim), nn.ReLU())
+
+    def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
+        """Masked action logits ``(B, 4)`` and the critic's latent ``(B, hidden_dim)``."""
+        place, abstract = self.encoder(data)
+        neighbors = place[data.neighbor_index]  # (B, 4, h): only these need a score
+        pairs = th.cat([neighbors, abstract.unsqueeze(1).expand_as(neighbors)], dim=-1)
+        logits = self.score(pairs).squeeze(-1)
+        logits = logits.masked_fill(~data.action_mask, MASKED_LOGIT)
+        pooled = scatter(place, data[PLACE].batch, dim=0, dim_size=data.num_graphs, reduce="mean")
+        return logits, self.critic(th.cat([abstract, pooled], dim=-1))

@@ -1,0 +1,190 @@
+"""The SB3 policies: ``SATGraphPolicy`` (PPO, A2C) and ``MaskableSATGraphPolicy`` (MaskablePPO).
+
+SB3's actor-critic runs ``features_extractor -> mlp_extractor -> action_net / value_net``.
+Here the features extractor is the whole graph network (decode, encode, score the robot's
+neighbours) and returns ``[masked logits (4) | critic latent (hidden_dim)]``; the
+``mlp_extractor`` only splits that vector, ``action_net`` is the identity (the logits are
+already the scores of the neighbours), and ``value_net`` is SB3's linear value head.
+Masking sits inside the network, so it holds in ``predict``, ``evaluate_policy``,
+rl-zoo's ``enjoy`` and PPO's updates alike.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+from sb3_satgraph.envs.observation import OBSERVATION_KEYS
+from sb3_satgraph.policies.decode import decode_observation
+from sb3_satgraph.policies.networks import SATGraphNetwork
+
+NUM_ACTIONS = 4
+
+
+class SATGraphExtractor(BaseFeaturesExtractor):
+    """Padded observation -> ``[masked action logits | critic latent]``.
+
+    Parameters
+    ----------
+    observation_space : gymnasium.spaces.Dict
+        The env's padded graph observation space.
+    gnn, hidden_dim, heads
+        See :class:`~sb3_satgraph.policies.networks.SATGraphNetwork`.
+    """
+
+    def __init__(
+        self, observation_space: spaces.Dict, gnn: str = "hetero", hidden_dim: int = 64,
+        heads: int = 1,
+    ) -> None:
+        super().__init__(observation_space, features_dim=NUM_ACTIONS + hidden_dim)
+        self.network = SATGraphNetwork(gnn, hidden_dim, heads)
+
+    def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
+        logits, critic = self.network(decode_observation(observations))
+        return th.cat([logits, critic], dim=1)
+
+
+class LatentSplit(nn.Module):
+    """The ``mlp_extractor``: splits the extractor's output into actor and critic latents."""
+
+    def __init__(self, critic_dim: int) -> None:
+        super().__init__()
+        self.latent_dim_pi = NUM_ACTIONS
+        self.latent_dim_vf = critic_dim
+
+    def forward(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        return self.forward_actor(features), self.forward_critic(features)
+
+    def forward_actor(self, features: th.Tensor) -> th.Tensor:
+        return features[:, :NUM_ACTIONS]
+
+    def forward_critic(self, features: th.Tensor) -> th.Tensor:
+        return features[:, NUM_ACTIONS:]
+
+
+def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    if not isinstance(observation_space, spaces.Dict) or set(observation_space.spaces) != set(
+        OBSERVATION_KEYS
+    ):
+        raise ValueError(
+            "observation_space must be the padded graph Dict of a SATGraph env with keys "
+            f"{OBSERVATION_KEYS}, got {observation_space}"
+        )
+    if not isinstance(action_space, spaces.Discrete) or action_space.n != NUM_ACTIONS:
+        raise ValueError(f"action_space must be Discrete(4), got {action_space}")
+
+
+class _GraphPolicyMixin:
+    """What both policies share: construction, the split latents and raw-graph prediction."""
+
+    def _init_graph_policy(
+        self, observation_space, action_space, gnn, hidden_dim, heads, kwargs
+    ) -> dict[str, Any]:
+        _check_spaces(observation_space, action_space)
+        if kwargs.get("net_arch"):
+            raise ValueError(
+                "net_arch is not used by SATGraphPolicy (the graph network replaces the MLP); "
+                "set hidden_dim instead"
+            )
+        kwargs["net_arch"] = []
+        features_kwargs = dict(gnn=gnn, hidden_dim=hidden_dim, heads=heads)
+        # A policy re-created by BasePolicy.load passes the saved extractor kwargs back.
+        features_kwargs.update(kwargs.pop("features_extractor_kwargs", None) or {})
+        kwargs["features_extractor_class"] = SATGraphExtractor
+        kwargs["features_extractor_kwargs"] = features_kwargs
+        return kwargs
+
+    def _build_mlp_extractor(self) -> None:
+        self.mlp_extractor = LatentSplit(self.features_extractor.network.hidden_dim)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        # The extractor already returns the neighbours' scores: SB3's Linear action_net
+        # would mix directions, so it becomes the identity ...
+        self.action_net = nn.Identity()
+        for extractor in {self.pi_features_extractor, self.vf_features_extractor}:
+            output = extractor.network.score[-1]
+            nn.init.orthogonal_(output.weight, gain=0.01)  # near-uniform initial policy
+            nn.init.zeros_(output.bias)
+        # ... and the optimizer is rebuilt so that it holds exactly the parameters in use.
+        self.optimizer = self.optimizer_class(
+            self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+    def predict_graph(
+        self, observation: dict[str, np.ndarray], deterministic: bool = True
+    ) -> np.ndarray:
+        """Act on a graph observation of *any* padding (one sample or a batch).
+
+        SB3's ``predict`` refuses observations whose shapes differ from the space the
+        model was trained with; the graph network itself is size-agnostic, so this
+        method feeds it directly. It returns an int array of actions, ``()`` for a single
+        observation or ``(B,)`` for a batch.
+        """
+        missing = set(OBSERVATION_KEYS) - set(observation)
+        if missing:
+            raise ValueError(f"observation lacks the keys {sorted(missing)}")
+        single = np.ndim(observation["x"]) == 2
+        tensors = {
+            key: th.as_tensor(np.asarray(observation[key], dtype=np.float32), device=self.device)
+            for key in OBSERVATION_KEYS
+        }
+        if single:
+            tensors = {key: value.unsqueeze(0) for key, value in tensors.items()}
+        self.set_training_mode(False)
+        with th.no_grad():
+            actions = self._predict(tensors, deterministic=deterministic)
+        actions = actions.cpu().numpy().astype(np.int64)
+        return actions[0] if single else actions
+
+
+class SATGraphPolicy(_GraphPolicyMixin, ActorCriticPolicy):
+    """Actor-critic policy on the padded graph observation (MODEL.md 8).
+
+    Parameters
+    ----------
+    observation_space, action_space, lr_schedule
+        As for :class:`stable_baselines3.common.policies.ActorCriticPolicy`.
+    gnn : str
+        ``"hetero"`` (the thesis's hierarchical heterogeneous network), ``"gcn"``
+        (homogeneous ablation) or ``"static_attention"`` (no local attention).
+    hidden_dim : int
+        Width of every embedding (64 in the thesis).
+    heads : int
+        Attention heads of the GATv2Conv layers.
+    **kwargs
+        Other ``ActorCriticPolicy`` options (``ortho_init``, ``optimizer_class``, ...);
+        ``net_arch`` is not used.
+    """
+
+    def __init__(
+        self, observation_space: spaces.Dict, action_space: spaces.Discrete,
+        lr_schedule: Schedule, gnn: str = "hetero", hidden_dim: int = 64, heads: int = 1,
+        **kwargs: Any,
+    ) -> None:
+        kwargs = self._init_graph_policy(
+            observation_space, action_space, gnn, hidden_dim, heads, kwargs
+        )
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+
+class MaskableSATGraphPolicy(_GraphPolicyMixin, MaskableActorCriticPolicy):
+    """:class:`SATGraphPolicy` for sb3-contrib's ``MaskablePPO`` (same parameters)."""
+
+    def __init__(
+        self, observation_space: spaces.Dict, action_space: spaces.Discrete,
+        lr_schedule: Schedule, gnn: str = "hetero", hidden_dim: int = 64, heads: int = 1,
+        **kwargs: Any,
+    ) -> None:
+        kwargs = self._init_graph_policy(
+            observation_space, action_space, gnn, hidden_dim, heads, kwargs
+        )
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
