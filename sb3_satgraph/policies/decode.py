@@ -15,9 +15,12 @@ from torch_geometric.data import HeteroData
 from sb3_satgraph.envs.observation import IS_ABSTRACT
 
 PLACE = "place"
+#: The robot's neighbours (V_n of the thesis): a subset of the place nodes, whose
+#: embeddings are gathered from the place nodes' at every layer (``place_index``).
+NEIGHBOR = "neighbor"
 ABSTRACT = "abstract"
 PLACE_TO_PLACE = (PLACE, "adjacent", PLACE)
-NEIGHBOR_TO_ABSTRACT = (PLACE, "neighbor_of_robot", ABSTRACT)
+NEIGHBOR_TO_ABSTRACT = (NEIGHBOR, "seen_by", ABSTRACT)
 PLACE_TO_ABSTRACT = (PLACE, "part_of", ABSTRACT)
 
 
@@ -39,8 +42,9 @@ def decode_observation(obs: dict[str, th.Tensor]) -> HeteroData:
     Returns
     -------
     torch_geometric.data.HeteroData
-        Node types ``place`` (``x``, ``batch``) and ``abstract`` (``x``, one per sample);
-        edge types ``place -adjacent-> place``, ``place -neighbor_of_robot-> abstract`` and
+        Node types ``place`` (``x``, ``batch``), ``neighbor`` (``place_index``: the place
+        node each one is) and ``abstract`` (``x``, one per sample); edge types
+        ``place -adjacent-> place``, ``neighbor -seen_by-> abstract`` and
         ``place -part_of-> abstract``. Graph-level tensors: ``neighbor_index`` ``(B, 4)``,
         the place index of the robot's neighbour in each direction (0 where there is
         none), and ``action_mask`` ``(B, 4)`` bool.
@@ -51,42 +55,45 @@ def decode_observation(obs: dict[str, th.Tensor]) -> HeteroData:
         If a sample does not have exactly one abstract node.
     """
     x = obs["x"]
-    batch_size, max_nodes, _ = x.shape
+    batch_size, max_nodes, num_features = x.shape
     device = x.device
     node_mask = obs["node_mask"] > 0.5
     abstract_mask = node_mask & (x[..., IS_ABSTRACT] > 0.5)
-    place_mask = node_mask & ~abstract_mask
-    if not th.equal(abstract_mask.sum(dim=1), th.ones(batch_size, dtype=th.long, device=device)):
+    if not bool((abstract_mask.sum(dim=1) == 1).all()):
         raise ValueError("every observation must hold exactly one abstract node")
+    place_mask = node_mask ^ abstract_mask
 
-    flat_place = place_mask.reshape(-1)
-    # Position of each padded slot among the batch's place nodes (-1 for other slots).
-    place_of_slot = th.cumsum(flat_place.long(), 0) - 1
-    place_of_slot = th.where(flat_place, place_of_slot, th.full_like(place_of_slot, -1))
-    place_slots = flat_place.nonzero().squeeze(1)
-    offsets = th.arange(batch_size, device=device) * max_nodes
+    # Every padded slot of the batch gets its index among the batch's place nodes
+    # (-1 for padding and abstract slots); slot (b, i) is b * max_nodes + i.
+    place_slots = place_mask.view(-1).nonzero().squeeze(1)
+    num_places = len(place_slots)
+    place_of_slot = th.full((batch_size * max_nodes,), -1, dtype=th.long, device=device)
+    place_of_slot[place_slots] = th.arange(num_places, device=device)
+    offsets = th.arange(0, batch_size * max_nodes, max_nodes, device=device)
 
-    edge_mask = obs["edge_mask"] > 0.5
-    edge_index = _as_index(obs["edge_index"]) + offsets.view(-1, 1, 1)
-    src = place_of_slot[edge_index[:, 0][edge_mask]]
-    dst = place_of_slot[edge_index[:, 1][edge_mask]]
+    edges = _as_index(obs["edge_index"]) + offsets.view(-1, 1, 1)  # (B, 2, E)
+    edges = edges.transpose(0, 1).reshape(2, -1)[:, (obs["edge_mask"] > 0.5).view(-1)]
+    place_edges = place_of_slot[edges]
 
     neighbors = _as_index(obs["neighbors"])
     has_neighbor = neighbors >= 0
-    neighbor_slots = neighbors.clamp(min=0) + offsets.view(-1, 1)
-    neighbor_index = th.where(has_neighbor, place_of_slot[neighbor_slots], 0)
+    neighbor_index = place_of_slot[neighbors.clamp(min=0) + offsets.view(-1, 1)]
+    neighbor_index = neighbor_index.masked_fill(~has_neighbor, 0)
     sample_of_neighbor = th.arange(batch_size, device=device).view(-1, 1).expand(-1, 4)
 
     data = HeteroData()
-    data[PLACE].x = x.reshape(-1, x.shape[-1])[place_slots]
+    data[PLACE].x = x.reshape(-1, num_features)[place_slots]
     data[PLACE].batch = th.div(place_slots, max_nodes, rounding_mode="floor")
     data[ABSTRACT].x = x[abstract_mask]
-    data[PLACE_TO_PLACE].edge_index = th.stack([src, dst])
+    data[PLACE_TO_PLACE].edge_index = place_edges
+    data[NEIGHBOR].place_index = neighbor_index[has_neighbor]
+    data[NEIGHBOR].num_nodes = len(data[NEIGHBOR].place_index)
     data[NEIGHBOR_TO_ABSTRACT].edge_index = th.stack(
-        [neighbor_index[has_neighbor], sample_of_neighbor[has_neighbor]]
+        [th.arange(data[NEIGHBOR].num_nodes, device=device), sample_of_neighbor[has_neighbor]]
     )
-    data[PLACE_TO_ABSTRACT].edge_index = th.stack([th.arange(len(place_slots), device=device),
-                                                   data[PLACE].batch])
+    data[PLACE_TO_ABSTRACT].edge_index = th.stack(
+        [th.arange(num_places, device=device), data[PLACE].batch]
+    )
     data.neighbor_index = neighbor_index
     data.action_mask = obs["action_mask"] > 0.5
     data.num_graphs = batch_size

@@ -10,38 +10,26 @@ from __future__ import annotations
 import torch as th
 from torch import nn
 from torch_geometric.data import HeteroData
-from torch_geometric.nn import GATv2Conv, GCNConv, HeteroConv
-from torch_geometric.nn.conv.gcn_conv import gcn_norm
+import warnings
+
+from torch_geometric.nn import GATv2Conv, HeteroConv
 from torch_geometric.utils import scatter
 
 from sb3_satgraph.envs.observation import NUM_NODE_FEATURES
 from sb3_satgraph.policies.decode import (
     ABSTRACT,
+    NEIGHBOR,
     NEIGHBOR_TO_ABSTRACT,
     PLACE,
     PLACE_TO_ABSTRACT,
     PLACE_TO_PLACE,
 )
+from sb3_satgraph.policies.sparse import SymmetricGCNConv, gcn_adjacency
 
 GNN_TYPES = ("hetero", "gcn", "static_attention")
 NUM_LAYERS = 3
 #: Logit of a masked direction: -inf would make 0 * log(0) = NaN in the entropy term.
 MASKED_LOGIT = -1e8
-
-
-def _normalized_adjacency(edge_index: th.Tensor, num_nodes: int) -> th.Tensor:
-    """``D^-1/2 (A + I) D^-1/2`` as a sparse CSR matrix, computed once per batch.
-
-    GCNConv would recompute this normalisation in each of the three layers (``cached``
-    is wrong here: the graph changes with every batch); here all layers share it, and a
-    sparse matrix makes each layer one ``spmm`` instead of a gather and a scatter.
-    """
-    index, weight = gcn_norm(edge_index, None, num_nodes, add_self_loops=True)
-    # GCNConv aggregates messages from sources into targets: row = target, col = source.
-    adjacency = th.sparse_coo_tensor(
-        th.stack([index[1], index[0]]), weight, (num_nodes, num_nodes)
-    )
-    return adjacency.coalesce().to_sparse_csr()
 
 
 class HeteroGraphEncoder(nn.Module):
@@ -69,7 +57,7 @@ class HeteroGraphEncoder(nn.Module):
         place_dim = abstract_dim = NUM_NODE_FEATURES
         for layer in range(NUM_LAYERS):
             convs: dict = {
-                PLACE_TO_PLACE: GCNConv(place_dim, hidden_dim, normalize=False),
+                PLACE_TO_PLACE: SymmetricGCNConv(place_dim, hidden_dim),
             }
             attention = (place_dim, abstract_dim), hidden_dim
             gat = dict(heads=heads, concat=False, add_self_loops=False)
@@ -79,12 +67,17 @@ class HeteroGraphEncoder(nn.Module):
             elif layer == NUM_LAYERS - 1:
                 convs[PLACE_TO_ABSTRACT] = GATv2Conv(*attention, **gat)
                 abstract_dim = hidden_dim
-            self.layers.append(HeteroConv(convs, aggr="sum"))
+            with warnings.catch_warnings():
+                # HeteroConv warns that `neighbor` nodes are never updated: by design,
+                # they are re-gathered from the place nodes before every layer.
+                warnings.filterwarnings("ignore", message=".*do not get updated.*")
+                self.layers.append(HeteroConv(convs, aggr="sum"))
             place_dim = hidden_dim
 
     def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
         num_places = data[PLACE].num_nodes
-        adjacency = _normalized_adjacency(data[PLACE_TO_PLACE].edge_index, num_places)
+        adjacency = gcn_adjacency(data[PLACE_TO_PLACE].edge_index, num_places)
+        neighbors = data[NEIGHBOR].place_index
         x_dict = {PLACE: data[PLACE].x, ABSTRACT: data[ABSTRACT].x}
         edge_index_dict = {
             PLACE_TO_PLACE: adjacency,
@@ -92,6 +85,9 @@ class HeteroGraphEncoder(nn.Module):
             PLACE_TO_ABSTRACT: data[PLACE_TO_ABSTRACT].edge_index,
         }
         for depth, layer in enumerate(self.layers):
+            # GATv2 transforms every source node: giving it only the robot's neighbours
+            # (not all place nodes) saves two place-sized matrix products per pass.
+            x_dict[NEIGHBOR] = x_dict[PLACE][neighbors]
             out = layer(x_dict, edge_index_dict)
             if depth < NUM_LAYERS - 1:
                 out = {key: th.relu(value) for key, value in out.items()}
@@ -110,7 +106,7 @@ class HomogeneousGCNEncoder(nn.Module):
         super().__init__()
         dims = [NUM_NODE_FEATURES] + [hidden_dim] * NUM_LAYERS
         self.layers = nn.ModuleList(
-            GCNConv(dims[i], dims[i + 1], normalize=False) for i in range(NUM_LAYERS)
+            SymmetricGCNConv(dims[i], dims[i + 1]) for i in range(NUM_LAYERS)
         )
 
     def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
@@ -121,7 +117,7 @@ class HomogeneousGCNEncoder(nn.Module):
             [data[PLACE_TO_PLACE].edge_index, to_abstract, to_abstract.flip(0)], dim=1
         )
         num_nodes = num_places + data[ABSTRACT].num_nodes
-        adjacency = _normalized_adjacency(edge_index, num_nodes)
+        adjacency = gcn_adjacency(edge_index, num_nodes)
         h = th.cat([data[PLACE].x, data[ABSTRACT].x])
         for depth, layer in enumerate(self.layers):
             h = layer(h, adjacency)

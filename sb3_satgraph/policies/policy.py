@@ -119,6 +119,12 @@ class _GraphPolicyMixin:
             self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
 
+    def set_training_mode(self, mode: bool) -> None:
+        # SB3 calls this on every predict(); walking ~40 submodules costs ~0.2 ms, a tenth
+        # of a decision. Nothing here sets submodule modes separately, so skip no-ops.
+        if self.training != mode:
+            super().set_training_mode(mode)
+
     def predict_graph(
         self, observation: dict[str, np.ndarray], deterministic: bool = True
     ) -> np.ndarray:

@@ -1,0 +1,89 @@
+"""The normalised adjacency of a batch, built once and shared by every GCN layer.
+
+MODEL.md 7 stores every place-place edge in both directions, so the GCN operator
+``D^-1/2 (A + I) D^-1/2`` is symmetric. Two things follow, and both matter on a laptop
+CPU, where sorting indices costs as much as the matrix products:
+
+* the CSR matrix can be laid out from the edge list in the order it arrives (the env
+  lists edges by source node), with the self-loop inserted at the start of each row, and
+  no sort (an edge list that is not grouped by source is stably sorted once);
+* the backward pass of ``A @ X`` is ``A^T @ G = A @ G``: the same matrix serves, where
+  PyTorch's own sparse ``mm`` backward would transpose (and so sort) it in each layer.
+
+:class:`SymmetricGCNConv` is PyG's ``GCNConv`` with ``message_and_aggregate`` (its fused
+sparse message-passing hook) pointed at that product.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch as th
+from torch_geometric.nn import GCNConv
+
+
+def gcn_adjacency(edge_index: th.Tensor, num_nodes: int) -> th.Tensor:
+    """``D^-1/2 (A + I) D^-1/2`` of a symmetric edge list, as a CSR tensor.
+
+    Parameters
+    ----------
+    edge_index : torch.Tensor
+        ``(2, E)`` directed edges containing both directions of every edge, no
+        self-loops.
+    num_nodes : int
+        Number of nodes.
+    """
+    src, dst = edge_index
+    if len(src) > 1 and not bool((src[1:] >= src[:-1]).all()):
+        order = th.argsort(src, stable=True)
+        src, dst = src[order], dst[order]
+    degree = th.bincount(src, minlength=num_nodes) + 1  # + the self-loop
+    inv_sqrt = degree.to(th.float32).rsqrt()
+    crow = th.zeros(num_nodes + 1, dtype=th.long, device=src.device)
+    th.cumsum(degree, 0, out=crow[1:])
+    # Row r holds its self-loop at crow[r], then its edges in arrival order; edge e (the
+    # src[e]-th row) therefore moves from position e to e + src[e] + 1.
+    cols = th.empty(len(src) + num_nodes, dtype=th.long, device=src.device)
+    values = th.empty(len(src) + num_nodes, dtype=th.float32, device=src.device)
+    loops = crow[:-1]
+    cols[loops] = th.arange(num_nodes, device=src.device)
+    values[loops] = inv_sqrt * inv_sqrt
+    moved = th.arange(len(src), device=src.device) + src + 1
+    cols[moved] = dst
+    values[moved] = inv_sqrt[src] * inv_sqrt[dst]
+    with warnings.catch_warnings():
+        # "Sparse CSR tensor support is in beta": matrix @ dense is all that is used.
+        warnings.simplefilter("ignore", UserWarning)
+        return th.sparse_csr_tensor(crow, cols, values, (num_nodes, num_nodes))
+
+
+class _SymmetricSparseProduct(th.autograd.Function):
+    """``A @ X`` for a constant symmetric sparse ``A``: the backward reuses ``A``."""
+
+    @staticmethod
+    def forward(ctx, adjacency: th.Tensor, x: th.Tensor) -> th.Tensor:
+        ctx.adjacency = adjacency
+        return adjacency @ x
+
+    @staticmethod
+    def backward(ctx, grad: th.Tensor) -> tuple[None, th.Tensor]:
+        return None, ctx.adjacency @ grad
+
+
+def symmetric_spmm(adjacency: th.Tensor, x: th.Tensor) -> th.Tensor:
+    """``adjacency @ x`` with a backward that needs no transpose (``adjacency`` symmetric)."""
+    return _SymmetricSparseProduct.apply(adjacency, x)
+
+
+class SymmetricGCNConv(GCNConv):
+    """``GCNConv`` fed a precomputed symmetric normalised adjacency (:func:`gcn_adjacency`).
+
+    Construct it like ``GCNConv``; ``normalize`` is forced off since the adjacency
+    arrives normalised. Its forward takes ``(x, adjacency)``.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, **kwargs) -> None:
+        super().__init__(in_channels, out_channels, normalize=False, **kwargs)
+
+    def message_and_aggregate(self, adj_t: th.Tensor, x: th.Tensor) -> th.Tensor:
+        return symmetric_spmm(adj_t, x)
