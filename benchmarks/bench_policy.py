@@ -35,8 +35,9 @@ def collect(n: int, seed: int = 0) -> dict[str, np.ndarray]:
 
 def make_policy(gnn: str, hidden_dim: int) -> SATGraphPolicy:
     env = gym.make("SATGraph-SAT-v0")
-    return SATGraphPolicy(env.observation_space, env.action_space, lambda _: 2e-4,
-                          gnn=gnn, hidden_dim=hidden_dim)
+    return SATGraphPolicy(
+        env.observation_space, env.action_space, lambda _: 2e-4, gnn=gnn, hidden_dim=hidden_dim
+    )
 
 
 def bench_decision(policy: SATGraphPolicy, obs: dict[str, np.ndarray], repeats: int) -> float:
@@ -50,8 +51,9 @@ def bench_decision(policy: SATGraphPolicy, obs: dict[str, np.ndarray], repeats: 
     return 1e3 * float(np.median(times[10:]))
 
 
-def bench_training(policy: SATGraphPolicy, obs: dict[str, np.ndarray], batch: int,
-                   updates: int) -> float:
+def bench_training(
+    policy: SATGraphPolicy, obs: dict[str, np.ndarray], batch: int, updates: int
+) -> float:
     """Samples per second through forward, backward and an optimizer step."""
     policy.set_training_mode(True)
     tensors = obs_as_tensor(obs, policy.device)
@@ -64,8 +66,11 @@ def bench_training(policy: SATGraphPolicy, obs: dict[str, np.ndarray], batch: in
     def update(idx: np.ndarray) -> None:
         mb = {k: v[idx] for k, v in tensors.items()}
         values, log_prob, entropy = policy.evaluate_actions(mb, actions[idx])
-        loss = (-(log_prob * advantages[idx]).mean() + 0.5 * ((returns[idx] - values.flatten()) ** 2).mean()
-                - 0.01 * entropy.mean())
+        loss = (
+            -(log_prob * advantages[idx]).mean()
+            + 0.5 * ((returns[idx] - values.flatten()) ** 2).mean()
+            - 0.01 * entropy.mean()
+        )
         policy.optimizer.zero_grad()
         loss.backward()
         th.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
@@ -93,8 +98,10 @@ def main() -> None:
         policy = make_policy(gnn, args.hidden_dim)
         ms = bench_decision(policy, obs, 300)
         rate = bench_training(policy, obs, args.batch, args.updates)
-        print(f"policy gnn={gnn:16s} hidden={args.hidden_dim}: one decision {ms:6.2f} ms, "
-              f"training {rate:7,.0f} samples/s (minibatch {args.batch})")
+        print(
+            f"policy gnn={gnn:16s} hidden={args.hidden_dim}: one decision {ms:6.2f} ms, "
+            f"training {rate:7,.0f} samples/s (minibatch {args.batch})"
+        )
 
 
 if __name__ == "__main__":

@@ -2,8 +2,9 @@
 
 from gymnasium.envs.registration import register, registry
 
-from sb3_satgraph.envs.observation import OBSERVATION_KEYS, observation_space
+from sb3_satgraph.envs.observation import OBSERVATION_KEYS, observation_space, repad_observation
 from sb3_satgraph.envs.satgraph_env import SATGraphEnv
+from sb3_satgraph.envs.wrappers import RepadObservation
 
 _ENTRY_POINT = "sb3_satgraph.envs.satgraph_env:SATGraphEnv"
 
@@ -23,4 +24,12 @@ def register_envs() -> None:
             register(id=env_id, entry_point=_ENTRY_POINT, kwargs=dict(kwargs))
 
 
-__all__ = ["ENV_IDS", "OBSERVATION_KEYS", "SATGraphEnv", "observation_space", "register_envs"]
+__all__ = [
+    "ENV_IDS",
+    "OBSERVATION_KEYS",
+    "RepadObservation",
+    "SATGraphEnv",
+    "observation_space",
+    "register_envs",
+    "repad_observation",
+]

@@ -134,3 +134,50 @@ class ObservationBuilder:
             "neighbors": neighbors,
             "action_mask": (neighbors >= 0).astype(np.float32),
         }
+
+
+def repad_observation(
+    observation: dict[str, np.ndarray], max_nodes: int, max_edges: int
+) -> dict[str, np.ndarray]:
+    """The same graph observation with another padding.
+
+    Real nodes (``node_mask`` 1) keep their order and move to rows ``0 ..``; real edges to
+    columns ``0 ..``; ``robot`` and ``neighbors`` are renumbered. This lets a model trained
+    with one padding act through SB3's ``predict`` on maps of another size, as long as the
+    graph fits.
+
+    Raises
+    ------
+    ValueError
+        If the graph has more nodes than ``max_nodes`` or edges than ``max_edges``.
+    """
+    node_mask = np.asarray(observation["node_mask"]) > 0.5
+    edge_mask = np.asarray(observation["edge_mask"]) > 0.5
+    num_nodes, num_edges = int(node_mask.sum()), int(edge_mask.sum())
+    if num_nodes > max_nodes:
+        raise ValueError(f"max_nodes={max_nodes} is too small for a graph of {num_nodes} nodes")
+    if num_edges > max_edges:
+        raise ValueError(f"max_edges={max_edges} is too small for a graph of {num_edges} edges")
+    new_index = np.full(len(node_mask), -1, dtype=np.int64)
+    new_index[node_mask] = np.arange(num_nodes)
+    x = np.zeros((max_nodes, NUM_NODE_FEATURES), dtype=np.float32)
+    x[:num_nodes] = observation["x"][node_mask]
+    nodes = np.zeros(max_nodes, dtype=np.float32)
+    nodes[:num_nodes] = 1.0
+    edges = np.zeros((2, max_edges), dtype=np.float32)
+    old_edges = np.rint(observation["edge_index"][:, edge_mask]).astype(np.int64)
+    edges[:, :num_edges] = new_index[old_edges]
+    edge_flags = np.zeros(max_edges, dtype=np.float32)
+    edge_flags[:num_edges] = 1.0
+    robot = new_index[int(np.rint(observation["robot"][0]))]
+    old_neighbors = np.rint(observation["neighbors"]).astype(np.int64)
+    neighbors = np.where(old_neighbors >= 0, new_index[np.maximum(old_neighbors, 0)], -1)
+    return {
+        "x": x,
+        "node_mask": nodes,
+        "edge_index": edges,
+        "edge_mask": edge_flags,
+        "robot": np.array([robot], dtype=np.float32),
+        "neighbors": neighbors.astype(np.float32),
+        "action_mask": np.asarray(observation["action_mask"], dtype=np.float32).copy(),
+    }

@@ -7,11 +7,11 @@ neighbours from them and builds the critic's input.
 
 from __future__ import annotations
 
+import warnings
+
 import torch as th
 from torch import nn
 from torch_geometric.data import HeteroData
-import warnings
-
 from torch_geometric.nn import GATv2Conv, HeteroConv
 from torch_geometric.utils import scatter
 
@@ -60,7 +60,7 @@ class HeteroGraphEncoder(nn.Module):
                 PLACE_TO_PLACE: SymmetricGCNConv(place_dim, hidden_dim),
             }
             attention = (place_dim, abstract_dim), hidden_dim
-            gat = dict(heads=heads, concat=False, add_self_loops=False)
+            gat = dict(heads=heads, concat=False, add_self_loops=False, residual=True)
             if layer < NUM_LAYERS - 1 and local_attention:
                 convs[NEIGHBOR_TO_ABSTRACT] = GATv2Conv(*attention, **gat)
                 abstract_dim = hidden_dim

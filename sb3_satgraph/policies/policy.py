@@ -41,7 +41,10 @@ class SATGraphExtractor(BaseFeaturesExtractor):
     """
 
     def __init__(
-        self, observation_space: spaces.Dict, gnn: str = "hetero", hidden_dim: int = 64,
+        self,
+        observation_space: spaces.Dict,
+        gnn: str = "hetero",
+        hidden_dim: int = 64,
         heads: int = 1,
     ) -> None:
         super().__init__(observation_space, features_dim=NUM_ACTIONS + hidden_dim)
@@ -172,8 +175,13 @@ class SATGraphPolicy(_GraphPolicyMixin, ActorCriticPolicy):
     """
 
     def __init__(
-        self, observation_space: spaces.Dict, action_space: spaces.Discrete,
-        lr_schedule: Schedule, gnn: str = "hetero", hidden_dim: int = 64, heads: int = 1,
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        gnn: str = "hetero",
+        hidden_dim: int = 64,
+        heads: int = 1,
         **kwargs: Any,
     ) -> None:
         kwargs = self._init_graph_policy(
@@ -186,8 +194,13 @@ class MaskableSATGraphPolicy(_GraphPolicyMixin, MaskableActorCriticPolicy):
     """:class:`SATGraphPolicy` for sb3-contrib's ``MaskablePPO`` (same parameters)."""
 
     def __init__(
-        self, observation_space: spaces.Dict, action_space: spaces.Discrete,
-        lr_schedule: Schedule, gnn: str = "hetero", hidden_dim: int = 64, heads: int = 1,
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        gnn: str = "hetero",
+        hidden_dim: int = 64,
+        heads: int = 1,
         **kwargs: Any,
     ) -> None:
         kwargs = self._init_graph_policy(
