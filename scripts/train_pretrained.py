@@ -37,7 +37,6 @@ def main() -> None:
     env_id = ENV_OF_TASK[args.task]
     name = f"{args.gnn}-{args.task}"
     log_root = ROOT / "logs" / "pretrained" / name
-    run = log_root / "ppo" / f"{env_id}_1"
     params = [f"n_epochs:{args.n_epochs}", f"policy_kwargs:dict(gnn='{args.gnn}',hidden_dim=64)"]
     command = [
         str(Path(sys.executable).with_name("satgraph-train")), "--algo", "ppo", "--env", env_id,
@@ -45,8 +44,10 @@ def main() -> None:
         "--save-freq", str(args.save_freq), "--eval-freq", "-1", "--progress",
         "--log-interval", "1", "-params", *params,
     ]
-    if any(run.glob("rl_model_*_steps.zip")):
-        command += ["--resume", str(run)]
+    checkpoints = list((log_root / "ppo").glob(f"{env_id}_*/rl_model_*_steps.zip"))
+    if checkpoints:  # resume the run folder holding the newest checkpoint
+        newest = max(checkpoints, key=lambda p: int(p.stem.split("_")[2]))
+        command += ["--resume", str(newest.parent)]
     start = time.time()
     subprocess.run(command, check=True, cwd=ROOT)
     wall = time.time() - start

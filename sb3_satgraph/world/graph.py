@@ -80,6 +80,17 @@ class LatticeGraph:
         self.transition = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
         # B @ T for a stack of row beliefs is computed as T^T @ B^T; keep T^T in CSR.
         self.transition_t = self.transition.T.tocsr()
+        self._hops: np.ndarray | None = None
+
+    @property
+    def hop_distances(self) -> np.ndarray:
+        """``(N, N)`` shortest-path lengths in edges (computed once, on first use)."""
+        if self._hops is None:
+            from scipy.sparse.csgraph import shortest_path
+
+            hops = shortest_path(self.adjacency, method="D", unweighted=True)
+            self._hops = np.where(np.isfinite(hops), hops, -1).astype(np.int64)
+        return self._hops
 
     def move(self, nodes: np.ndarray | int, directions: np.ndarray | int) -> np.ndarray:
         """Nodes reached by moving each node in its direction, staying where none exists."""

@@ -49,6 +49,42 @@ def predict_beliefs(beliefs: np.ndarray, transition_t: sp.spmatrix) -> np.ndarra
     return np.ascontiguousarray((transition_t @ beliefs.T).T)
 
 
+def miss_update(
+    beliefs: np.ndarray, in_view: np.ndarray, p_detect: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Condition beliefs on *not* detecting their target in view (negative information).
+
+    Parameters
+    ----------
+    beliefs : numpy.ndarray
+        ``(..., N)`` probability vectors (all-zero rows stay zero).
+    in_view : numpy.ndarray
+        Boolean mask of the field of view, broadcastable to ``beliefs`` (one view for all
+        rows, or one per row).
+    p_detect : float
+        Detection probability of a target in view.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        The posteriors ``(..., N)`` (mass in view times ``1 - p_detect``, renormalised;
+        uniform outside the view when nothing is left) and ``(...,)`` the probability
+        that the target would have been detected, ``p_detect * mass in view``.
+    """
+    seen = np.where(in_view, beliefs, 0.0).sum(axis=-1)
+    out = np.where(in_view, beliefs * (1.0 - p_detect), beliefs)
+    total = out.sum(axis=-1)
+    out /= np.where(total > 0.0, total, 1.0)[..., None]
+    exhausted = (total <= 0.0) & (seen > 0.0)
+    if exhausted.any():
+        outside = np.broadcast_to(~np.asarray(in_view), out.shape).astype(np.float64)
+        count = outside.sum(axis=-1, keepdims=True)
+        # A view covering the whole map leaves nowhere else: then spread over all nodes.
+        outside = np.where(count > 0, outside / np.maximum(count, 1.0), 1.0 / out.shape[-1])
+        out[exhausted] = outside[exhausted]
+    return out, p_detect * seen
+
+
 def update_beliefs(
     beliefs: np.ndarray,
     known: np.ndarray,
@@ -76,34 +112,60 @@ def update_beliefs(
     -------
     numpy.ndarray
         The ``(M, N)`` beliefs after the update: a detected target is one-hot at its node;
-        any other known target loses the field of view's mass and is renormalised, or
-        becomes uniform outside the field of view when no mass is left. When nothing
-        changes, ``beliefs`` itself is returned (never modified in place), so callers can
-        skip recomputing what depends on it.
+        any other known target goes through :func:`miss_update`. When nothing changes,
+        ``beliefs`` itself is returned (never modified in place), so callers can skip
+        recomputing what depends on it.
     """
     is_detected = detected_at >= 0
-    in_view = beliefs[:, fov_nodes]
-    missed = known & ~is_detected & (in_view.sum(axis=1) > 0.0)
+    missed = known & ~is_detected & (beliefs[:, fov_nodes].sum(axis=1) > 0.0)
     any_detected = is_detected.any()
     if not any_detected and not missed.any():
         return beliefs  # nothing seen, nothing to learn: the beliefs are unchanged
     out = beliefs.copy()
-    # Rows with no mass in view are unchanged by this; detected rows are overwritten below.
-    out[:, fov_nodes] = in_view * (1.0 - p_detect)
-    total = out.sum(axis=1)
-    exhausted = missed & (total <= 0.0)
-    out /= np.where(total > 0.0, total, 1.0)[:, None]
-    if exhausted.any():
-        outside = np.ones(beliefs.shape[1])
-        outside[fov_nodes] = 0.0
-        if outside.sum() == 0.0:  # the field of view covers the map: nothing else to hold
-            outside[:] = 1.0
-        out[exhausted] = outside / outside.sum()
+    if missed.any():
+        in_view = np.zeros(beliefs.shape[1], dtype=bool)
+        in_view[fov_nodes] = True
+        out[missed] = miss_update(beliefs[missed], in_view, p_detect)[0]
     if any_detected:
         rows = is_detected.nonzero()[0]
         out[rows] = 0.0
         out[rows, detected_at[rows]] = 1.0
     return out
+
+
+def expected_entropy_after_sensing(
+    beliefs: np.ndarray, fov_matrix: sp.spmatrix, p_detect: float = 1.0
+) -> np.ndarray:
+    """Expected belief entropy (bits) after one sensing from each node, per target.
+
+    A detection leaves entropy 0; a miss (probability ``1 - p P``, with P the belief mass
+    in view) leaves :func:`miss_update`'s posterior. In closed form, with ``e`` the
+    entropy terms ``-b log2 b`` summed over the view and ``Z = 1 - p P``:
+    ``E[H] = H - p e + Z log2 Z - (1 - p) P log2 (1 - p)``.
+
+    Parameters
+    ----------
+    beliefs : numpy.ndarray
+        ``(M, N)`` beliefs.
+    fov_matrix : scipy.sparse.spmatrix
+        ``(V, N)`` rows: the field of view from each candidate viewpoint.
+    p_detect : float
+        Detection probability.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(V, M)`` expected entropies.
+    """
+    terms = special.entr(beliefs) / _LN2  # (M, N), -b log2 b
+    view = fov_matrix.astype(np.float64)
+    mass = np.asarray(view @ beliefs.T)  # (V, M)
+    in_view = np.asarray(view @ terms.T)
+    z = np.clip(1.0 - p_detect * mass, 0.0, 1.0)
+    expected = terms.sum(axis=1)[None, :] - p_detect * in_view - special.entr(z) / _LN2
+    if p_detect < 1.0:
+        expected -= (1.0 - p_detect) * mass * math.log2(1.0 - p_detect)
+    return np.maximum(expected, 0.0)
 
 
 def candidate_count(beliefs: np.ndarray, confidence: float = 0.95) -> np.ndarray:

@@ -126,9 +126,13 @@ class SearchTrackWorld:
         # Dense look-up "is node b seen from node k" for small maps; CSR rows otherwise.
         self._fov_dense = self._fov.toarray() if n <= 4096 else None
         self._beliefs_changed()
+        #: What is known before the first sensing: the search map's total (reference of
+        #: the entropy decrease rate) and the beliefs (the no-observation counterfactual).
+        self.initial_search_entropy = float(self.search_entropy.sum())
+        self.prior_known = self.known.copy()
+        self.prior_beliefs = self.beliefs.copy()
         self._sense()
         self.search_entropy_total = float(self.search_entropy.sum())
-        self.initial_search_entropy = self.search_entropy_total
 
     # ------------------------------------------------------------------------------ step
     def step(self, action: int) -> StepResult:
@@ -206,6 +210,18 @@ class SearchTrackWorld:
     def n_discovered(self) -> int:
         """Targets discovered so far (all of them in ``track``)."""
         return int(self.known.sum())
+
+    @property
+    def fov_matrix(self):
+        """``(N, N)`` boolean CSR: row k marks the nodes seen from node k."""
+        return self._fov
+
+    @property
+    def fov_dense(self) -> np.ndarray:
+        """:attr:`fov_matrix` as a dense boolean array (built on first use)."""
+        if self._fov_dense is None:
+            self._fov_dense = self._fov.toarray()
+        return self._fov_dense
 
     def action_mask(self) -> np.ndarray:
         """``(4,)`` bool, true for each direction with a free neighbour."""

@@ -1,0 +1,70 @@
+"""The agent interface shared by the baselines and by wrappers of learned models."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+
+from sb3_satgraph.envs.satgraph_env import SATGraphEnv
+from sb3_satgraph.world.world import SearchTrackWorld
+
+
+class Agent(ABC):
+    """Chooses the robot's moves in a :class:`~sb3_satgraph.envs.SATGraphEnv`.
+
+    Call :meth:`reset` after every ``env.reset`` and :meth:`act` with each observation.
+    Planners read the robot's own knowledge through ``self.world`` (the search map, the
+    beliefs, the graph and the field of view), never the true target positions.
+    """
+
+    #: Short name used in tables and plots.
+    name: str = "agent"
+
+    def reset(self, env: SATGraphEnv, seed: int | None = None) -> None:
+        """Start an episode in ``env`` (already reset); ``seed`` drives tie-breaking."""
+        self.env = env
+        sequence = np.random.SeedSequence(seed)
+        # A stream apart from the env's: the agent's coin flips never shift the episode's.
+        self.rng = np.random.default_rng(sequence.spawn(1)[0])
+
+    @property
+    def world(self) -> SearchTrackWorld:
+        return self.env.world
+
+    @abstractmethod
+    def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
+        """The direction to move, 0..3."""
+
+    def _random_best(self, scores: np.ndarray, candidates: np.ndarray) -> int:
+        """A uniformly random candidate among those with the highest score."""
+        best = np.flatnonzero(scores >= scores.max() - 1e-9)
+        return int(candidates[best[self.rng.integers(len(best))]])
+
+    def _step_towards(self, goal: int) -> int:
+        """First move of a shortest path to ``goal`` (ties broken at random)."""
+        world = self.world
+        here = world.robot
+        if goal == here:
+            return self._random_valid_move()
+        hops = world.graph.hop_distances
+        neighbors = world.graph.neighbors[here]
+        valid = np.flatnonzero(neighbors >= 0)
+        closer = valid[hops[neighbors[valid], goal] == hops[here, goal] - 1]
+        return int(closer[self.rng.integers(len(closer))])
+
+    def _random_valid_move(self) -> int:
+        valid = np.flatnonzero(self.world.action_mask())
+        if not len(valid):
+            return 0  # a one-node map: every move is masked and leaves the robot in place
+        return int(valid[self.rng.integers(len(valid))])
+
+
+class RandomAgent(Agent):
+    """Uniformly random valid moves."""
+
+    name = "random"
+
+    def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
+        return self._random_valid_move()

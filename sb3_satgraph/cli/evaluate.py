@@ -1,0 +1,84 @@
+"""``satgraph-eval``: run agents on a thesis scenario, write tables and plots.
+
+    satgraph-eval --scenario sat-15 --agents random,lawnmower,greedy,nbv1,nbv3 \\
+        --episodes 50 --seed 1000 --workers 2 --backend local --out results/sat-15
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import sys
+
+from sb3_satgraph.evaluation.scenarios import SCENARIOS
+
+
+def _parse_value(text: str):
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text  # a bare word: 'cluttered', a path, ...
+
+
+def parse_overrides(items: list[str]) -> dict:
+    from sb3_satgraph.world.config import WorldConfig
+
+    allowed = set(WorldConfig.__dataclass_fields__) - {"user_map"} | {"max_nodes", "max_edges"}
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--set expects key=value, got {item!r}")
+        if key not in allowed:
+            raise ValueError(f"--set: unknown option {key!r}; options: {', '.join(sorted(allowed))}")
+        out[key] = _parse_value(value)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="satgraph-eval", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenario", help="scenario name (see --list)")
+    parser.add_argument("--list", action="store_true", help="list the scenarios and exit")
+    parser.add_argument("--agents", help="comma-separated agents (default: the scenario's)")
+    parser.add_argument("--episodes", type=int, help="episodes per point and agent")
+    parser.add_argument("--seed", type=int, default=1000, help="base seed (default 1000)")
+    parser.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local")
+    parser.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
+    parser.add_argument("--out", default=None, help="output folder (default eval_output/<scenario>)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override an env option of the scenario (repeatable)")
+    parser.add_argument("--no-plots", action="store_true")
+    args = parser.parse_args(argv)
+    if args.list:
+        width = max(map(len, SCENARIOS))
+        for name, scenario in SCENARIOS.items():
+            print(f"{name:{width}}  {scenario.description}")
+        return 0
+    if not args.scenario:
+        parser.error("--scenario is required (or --list)")
+    from sb3_satgraph.evaluation.harness import evaluate
+
+    try:
+        result = evaluate(
+            args.scenario,
+            agents=args.agents.split(",") if args.agents else None,
+            episodes=args.episodes, seed=args.seed,
+            out=args.out or f"eval_output/{args.scenario}",
+            overrides=parse_overrides(args.set), workers=args.workers,
+            backend=args.backend, address=args.address, make_plots=not args.no_plots,
+        )
+    except ValueError as error:
+        print(f"satgraph-eval: error: {error}", file=sys.stderr)
+        return 2
+    for spec in result.skipped_agents:
+        print(f"note: {spec} is not shipped; skipped")
+    print((result.out / "summary.md").read_text())
+    print(f"wrote {result.out}/: steps.csv.gz, episodes.csv, summary.csv, summary.md"
+          + (f", {len(result.plots)} plots in plots/" if result.plots else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,209 @@
+"""Tables and plots of a harness run, in the thesis's style."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from sb3_satgraph.evaluation import metrics
+from sb3_satgraph.evaluation.recorder import EpisodeResult
+
+SUMMARY_METRICS = {
+    "jbar": "J-bar",
+    "entropy_decrease": "entropy decrease rate (end)",
+    "discovered": "fraction discovered (end)",
+    "return": "return",
+    **{c: f"{c.replace('_', ' ')} (fraction)" for c in metrics.CATEGORIES},
+}
+
+
+def step_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
+    """One row per (agent, seed member, point, episode, step)."""
+    frames = []
+    for key, r in results:
+        steps = np.arange(r.steps + 1)
+        frames.append(pd.DataFrame({
+            **{k: key[k] for k in ("agent", "member", "point", "episode")},
+            "step": steps,
+            "search_entropy": r.search_entropy,
+            "entropy_decrease": metrics.entropy_decrease_rate(r.search_entropy, r.initial_search_entropy),
+            "track_entropy": r.track_entropy,
+            "target_entropy": r.target_entropy,
+            "discovered": metrics.fraction_discovered(r.n_discovered, r.num_targets),
+        }))
+    return pd.concat(frames, ignore_index=True)
+
+
+def episode_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
+    """One row per episode: its summary metrics."""
+    rows = []
+    for key, r in results:
+        split = r.split()
+        m = max(r.num_targets, 1)
+        rows.append({
+            **key,
+            "seed": r.seed,
+            "num_targets": r.num_targets,
+            "steps": r.steps,
+            "jbar": r.jbar if r.num_targets else np.nan,
+            "entropy_decrease": metrics.entropy_decrease_rate(
+                r.search_entropy[-1:], r.initial_search_entropy)[0],
+            "discovered": metrics.fraction_discovered(r.n_discovered[-1:], r.num_targets)[0],
+            "return": float(r.reward.sum()),
+            "mean_target_distance": r.mean_target_distance,
+            **{c: split[c] / m for c in metrics.CATEGORIES},
+        })
+    return pd.DataFrame(rows)
+
+
+def summary_table(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Mean and std across episodes; for agents with several training seeds, the mean
+    of the per-seed means and the std across seeds (``*_seed_std``)."""
+    cols = [c for c in SUMMARY_METRICS if c in episodes]
+    per_member = episodes.groupby(["point", "agent", "member"], sort=False)[cols].mean()
+    out = episodes.groupby(["point", "agent"], sort=False)[cols].agg(["mean", "std"])
+    out.columns = [f"{c}_{s}" for c, s in out.columns]
+    seeds = per_member.groupby(["point", "agent"], sort=False)
+    members = seeds.size()
+    for c in cols:
+        out[f"{c}_seed_std"] = seeds[c].std().where(members > 1)
+    out["episodes"] = episodes.groupby(["point", "agent"], sort=False).size()
+    out["seeds"] = members
+    return out.reset_index()
+
+
+def markdown(summary: pd.DataFrame) -> str:
+    """``mean / std`` per metric, one table per point."""
+    lines = []
+    cols = [c for c in SUMMARY_METRICS if f"{c}_mean" in summary]
+    for point, group in summary.groupby("point", sort=False):
+        lines += [f"### {point}", "", "| agent | " + " | ".join(SUMMARY_METRICS[c] for c in cols)
+                  + " | episodes |", "|---" * (len(cols) + 2) + "|"]
+        for _, row in group.iterrows():
+            cells = []
+            for c in cols:
+                mean, std, seed_std = row[f"{c}_mean"], row[f"{c}_std"], row.get(f"{c}_seed_std")
+                if pd.isna(mean):
+                    cells.append("-")
+                    continue
+                cell = f"{mean:.3f} / {0.0 if pd.isna(std) else std:.3f}"
+                if seed_std is not None and not pd.isna(seed_std):
+                    cell += f" (seeds {seed_std:.3f})"
+                cells.append(cell)
+            lines.append(f"| {row['agent']} | " + " | ".join(cells) + f" | {row['episodes']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _axes(title: str, xlabel: str, ylabel: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ax.set_title(title, fontsize=10)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    return fig, ax
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def curve_plots(steps: pd.DataFrame, column: str, ylabel: str, out: Path, scenario: str) -> list[Path]:
+    """Mean over episodes with a shaded +-1 std band, one line per agent, per point."""
+    paths = []
+    for point, group in steps.groupby("point", sort=False):
+        fig, ax = _axes(f"{scenario}: {point}", "step", ylabel)
+        for agent, data in group.groupby("agent", sort=False):
+            stats = data.groupby("step")[column].agg(["mean", "std"]).fillna(0.0)
+            ax.plot(stats.index, stats["mean"], label=agent, lw=1.4)
+            ax.fill_between(stats.index, stats["mean"] - stats["std"],
+                            stats["mean"] + stats["std"], alpha=0.15)
+        ax.set_ylim(0, 1.02)
+        ax.legend(fontsize=8)
+        paths.append(_save(fig, out / f"{column}_{_slug(point)}.png"))
+    return paths
+
+
+def threshold_plots(episodes: pd.DataFrame, out: Path, scenario: str) -> list[Path]:
+    """Grouped bars: fraction of targets tracked / not lost / almost lost / lost."""
+    paths = []
+    for point, group in episodes.groupby("point", sort=False):
+        if not group["num_targets"].max():
+            continue
+        fig, ax = _axes(f"{scenario}: {point}", "", "fraction of targets")
+        means = group.groupby("agent", sort=False)[list(metrics.CATEGORIES)].mean()
+        width = 0.8 / max(len(means), 1)
+        x = np.arange(len(metrics.CATEGORIES))
+        for i, (agent, row) in enumerate(means.iterrows()):
+            ax.bar(x + i * width, row.values, width, label=agent)
+        ax.set_xticks(x + 0.4 - width / 2, [c.replace("_", " ") for c in metrics.CATEGORIES])
+        ax.set_ylim(0, 1)
+        ax.legend(fontsize=8)
+        paths.append(_save(fig, out / f"thresholds_{_slug(point)}.png"))
+    return paths
+
+
+def jbar_vs_targets_plots(episodes: pd.DataFrame, out: Path, scenario: str) -> list[Path]:
+    """J-bar (mean +- std) against the number of targets, per obstacle type."""
+    paths = []
+    data = episodes.assign(obstacles=episodes["point"].str.extract(r"obstacles=(\w+)")[0])
+    for obstacles, group in data.groupby("obstacles", sort=False):
+        fig, ax = _axes(f"{scenario}: {obstacles}", "number of targets", "J-bar")
+        for agent, rows in group.groupby("agent", sort=False):
+            stats = rows.groupby("num_targets")["jbar"].agg(["mean", "std"]).fillna(0.0)
+            ax.errorbar(stats.index, stats["mean"], yerr=stats["std"], label=agent, capsize=3,
+                        marker="o", lw=1.2)
+        ax.legend(fontsize=8)
+        paths.append(_save(fig, out / f"jbar_vs_targets_{obstacles}.png"))
+    return paths
+
+
+def jbar_vs_distance_plots(episodes: pd.DataFrame, out: Path, scenario: str) -> list[Path]:
+    """J-bar against the targets' mean distance (binned means, thesis Fig. 5.6)."""
+    paths = []
+    for point, group in episodes.groupby("point", sort=False):
+        fig, ax = _axes(f"{scenario}: {point}", "mean distance between targets (lattice steps)",
+                        "J-bar")
+        edges = np.linspace(group["mean_target_distance"].min(),
+                            group["mean_target_distance"].max() + 1e-9, 7)
+        centres = (edges[:-1] + edges[1:]) / 2
+        for agent, rows in group.groupby("agent", sort=False):
+            bins = np.digitize(rows["mean_target_distance"], edges) - 1
+            means = [rows["jbar"][bins == b].mean() for b in range(len(centres))]
+            ax.plot(centres, means, marker="o", label=agent)
+            ax.scatter(rows["mean_target_distance"], rows["jbar"], s=6, alpha=0.25)
+        ax.legend(fontsize=8)
+        paths.append(_save(fig, out / f"jbar_vs_distance_{_slug(point)}.png"))
+    return paths
+
+
+def _slug(text: str) -> str:
+    return text.replace("=", "-").replace(",", "_").replace(" ", "")
+
+
+def plots(kind: str, steps: pd.DataFrame, episodes: pd.DataFrame, out: Path, scenario: str):
+    """Draw one kind of plot into ``out``; returns the PNG paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    if kind == "entropy_decrease":
+        return curve_plots(steps, "entropy_decrease", "entropy decrease rate", out, scenario)
+    if kind == "discovered":
+        return curve_plots(steps, "discovered", "fraction of targets discovered", out, scenario)
+    if kind == "thresholds":
+        return threshold_plots(episodes, out, scenario)
+    if kind == "jbar_vs_targets":
+        return jbar_vs_targets_plots(episodes, out, scenario)
+    if kind == "jbar_vs_distance":
+        return jbar_vs_distance_plots(episodes, out, scenario)
+    raise ValueError(f"unknown plot kind {kind!r}")

@@ -1,0 +1,138 @@
+"""Named scenarios: every experiment of thesis chapter 5.
+
+A scenario fixes env options, optionally sweeps some of them (the cartesian product of
+the values gives its *points*), and names the plots and tables that report it.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from typing import Any
+
+BASELINE_AGENTS = ("random", "lawnmower", "greedy", "nbv1", "nbv3")
+OBSTACLES = ("empty", "cluttered")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One experiment.
+
+    Parameters
+    ----------
+    name : str
+        Command-line name.
+    description : str
+        What it reproduces (thesis figures and tables).
+    env : dict
+        Env options shared by every point.
+    sweep : dict
+        Option -> values; every combination is one point.
+    plots : tuple of str
+        ``entropy_decrease``, ``discovered``, ``thresholds``, ``jbar_vs_targets``,
+        ``jbar_vs_distance``.
+    agents : tuple of str
+        Default agents (learned ones that do not ship are skipped with a note).
+    episodes : int
+        Default episodes per point and agent.
+    """
+
+    name: str
+    description: str
+    env: dict[str, Any]
+    sweep: dict[str, tuple] = field(default_factory=dict)
+    plots: tuple[str, ...] = ()
+    agents: tuple[str, ...] = BASELINE_AGENTS
+    episodes: int = 50
+
+    def points(self, overrides: dict[str, Any] | None = None) -> list[tuple[str, dict[str, Any]]]:
+        """``(label, env options)`` of every point, with ``overrides`` applied last."""
+        overrides = overrides or {}
+        sweep = {k: v for k, v in self.sweep.items() if k not in overrides}
+        keys = list(sweep)
+        out = []
+        for values in itertools.product(*(sweep[k] for k in keys)) if keys else [()]:
+            options = {**self.env, **dict(zip(keys, values, strict=True)), **overrides}
+            label = ",".join(f"{k}={v}" for k, v in zip(keys, values, strict=True)) or "all"
+            out.append((label, options))
+        return out
+
+
+def _search(size: int, figure: str) -> Scenario:
+    return Scenario(
+        name=f"search-{size}",
+        description=f"Pure search, {size}x{size} empty and cluttered ({figure})",
+        env=dict(task="search", grid_size=size, num_targets=0, search_init="dense"),
+        sweep={"obstacles": OBSTACLES},
+        plots=("entropy_decrease",),
+        agents=(*BASELINE_AGENTS, "hetero:search"),
+    )
+
+
+def _sat_sweep(size: int, figures: str) -> Scenario:
+    return Scenario(
+        name=f"sat-{size}",
+        description=f"Search and track, {size}x{size}, 1 to 20 targets ({figures})",
+        env=dict(task="sat", grid_size=size),
+        sweep={"obstacles": OBSTACLES, "num_targets": (1, 5, 10, 15, 20)},
+        plots=("jbar_vs_targets", "discovered", "thresholds"),
+        agents=(*BASELINE_AGENTS, "hetero:sat", "gcn:sat", "static_attention:sat"),
+    )
+
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        _search(15, "Fig. 5.3"),
+        _search(11, "Fig. 5.4"),
+        _search(21, "Fig. 5.5"),
+        Scenario(
+            name="track-2",
+            description="Tracking 2 known targets: J-bar vs their mean distance (Fig. 5.6)",
+            env=dict(task="track", grid_size=15, num_targets=2),
+            sweep={"obstacles": OBSTACLES},
+            plots=("jbar_vs_distance",),
+            agents=(*BASELINE_AGENTS, "hetero:track"),
+        ),
+        Scenario(
+            name="track-n",
+            description="Tracking 1 to 20 known targets (Figs. 5.7, 5.8)",
+            env=dict(task="track", grid_size=15),
+            sweep={"obstacles": OBSTACLES, "num_targets": (1, 2, 5, 10, 15, 20)},
+            plots=("jbar_vs_targets", "thresholds"),
+            agents=(*BASELINE_AGENTS, "hetero:track"),
+        ),
+        _sat_sweep(11, "Figs. 5.9-5.13"),
+        _sat_sweep(15, "Figs. 5.14-5.16"),
+        Scenario(
+            name="sat-21",
+            description="Search and track, 21x21, 20 targets (Figs. 5.17, 5.18, Table 5.1)",
+            env=dict(task="sat", grid_size=21, num_targets=20),
+            sweep={"obstacles": OBSTACLES},
+            plots=("discovered", "thresholds"),
+            agents=(*BASELINE_AGENTS, "hetero:sat", "gcn:sat", "static_attention:sat"),
+        ),
+        Scenario(
+            name="tradeoff",
+            description="Search/track trade-off, 15x15, 20 targets (Figs. 5.19, 5.20, Table 5.2)",
+            env=dict(task="sat", grid_size=15, num_targets=20),
+            sweep={"obstacles": OBSTACLES},
+            plots=("discovered", "thresholds"),
+            agents=("nbv3", "nbv3-search", "hetero:sat", "hetero:sat-track3"),
+        ),
+        Scenario(
+            name="demo",
+            description="The demo: search and track, 15x15 cluttered, 1 to 6 targets",
+            env=dict(task="sat", grid_size=15, obstacles="cluttered", num_targets=(1, 6)),
+            plots=("discovered", "thresholds", "entropy_decrease"),
+            agents=(*BASELINE_AGENTS, "hetero:sat"),
+            episodes=5,
+        ),
+    )
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
+    return SCENARIOS[name]

@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# The shipped models, in order; re-running resumes whatever a kill interrupted.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=.venv/bin/python
+$PY scripts/train_pretrained.py --task sat    --gnn hetero           --steps 240000
+$PY scripts/train_pretrained.py --task search --gnn hetero           --steps 120000
+$PY scripts/train_pretrained.py --task track  --gnn hetero           --steps 120000
+$PY scripts/train_pretrained.py --task sat    --gnn gcn              --steps 120000
+$PY scripts/train_pretrained.py --task sat    --gnn static_attention --steps 120000
