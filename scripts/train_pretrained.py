@@ -21,7 +21,11 @@ from pathlib import Path
 from stable_baselines3 import PPO
 
 ROOT = Path(__file__).resolve().parents[1]
-ENV_OF_TASK = {"sat": "SATGraph-SAT-v0", "search": "SATGraph-Search-v0", "track": "SATGraph-Track-v0"}
+ENV_OF_TASK = {
+    "sat": "SATGraph-SAT-v0",
+    "search": "SATGraph-Search-v0",
+    "track": "SATGraph-Track-v0",
+}
 
 
 def main() -> None:
@@ -39,10 +43,26 @@ def main() -> None:
     log_root = ROOT / "logs" / "pretrained" / name
     params = [f"n_epochs:{args.n_epochs}", f"policy_kwargs:dict(gnn='{args.gnn}',hidden_dim=64)"]
     command = [
-        str(Path(sys.executable).with_name("satgraph-train")), "--algo", "ppo", "--env", env_id,
-        "--seed", str(args.seed), "-n", str(args.steps), "-f", str(log_root),
-        "--save-freq", str(args.save_freq), "--eval-freq", "-1", "--progress",
-        "--log-interval", "1", "-params", *params,
+        str(Path(sys.executable).with_name("satgraph-train")),
+        "--algo",
+        "ppo",
+        "--env",
+        env_id,
+        "--seed",
+        str(args.seed),
+        "-n",
+        str(args.steps),
+        "-f",
+        str(log_root),
+        "--save-freq",
+        str(args.save_freq),
+        "--eval-freq",
+        "-1",
+        "--progress",
+        "--log-interval",
+        "1",
+        "-params",
+        *params,
     ]
     checkpoints = list((log_root / "ppo").glob(f"{env_id}_*/rl_model_*_steps.zip"))
     if checkpoints:  # resume the run folder holding the newest checkpoint
@@ -53,19 +73,28 @@ def main() -> None:
     wall = time.time() - start
 
     # rl-zoo saves the final model in the newest run folder of this env.
-    final = max((log_root / "ppo").glob(f"{env_id}_*/{env_id}.zip"), key=lambda p: p.stat().st_mtime)
+    final = max(
+        (log_root / "ppo").glob(f"{env_id}_*/{env_id}.zip"), key=lambda p: p.stat().st_mtime
+    )
     model = PPO.load(final, device="cpu")
     out = ROOT / "sb3_satgraph" / "models"
     out.mkdir(exist_ok=True)
     shutil.copy(final, out / f"{name}.zip")
     meta_path = out / f"{name}.json"
     previous = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
-                            text=True).stdout.strip()
+    commit = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
     meta = {
-        "name": name, "env_id": env_id, "task": args.task, "gnn": args.gnn, "algo": "ppo",
-        "seed": args.seed, "timesteps": int(model.num_timesteps),
-        "config": "zoo_configs/ppo.yml", "overrides": params,
+        "name": name,
+        "env_id": env_id,
+        "task": args.task,
+        "gnn": args.gnn,
+        "algo": "ppo",
+        "seed": args.seed,
+        "timesteps": int(model.num_timesteps),
+        "config": "zoo_configs/ppo.yml",
+        "overrides": params,
         "wall_clock_s": round(previous.get("wall_clock_s", 0.0) + wall, 1),
         "git_commit": commit,
     }

@@ -33,7 +33,9 @@ class LawnmowerAgent(Agent):
         waypoints = []
         for i, row in enumerate(lanes):
             cols = range(g) if i % 2 == 0 else range(g - 1, -1, -1)
-            waypoints += [graph.node_of_cell[row, c] for c in cols if graph.node_of_cell[row, c] >= 0]
+            waypoints += [
+                graph.node_of_cell[row, c] for c in cols if graph.node_of_cell[row, c] >= 0
+            ]
         if not waypoints:
             waypoints = [self.world.robot]
         self._waypoints = np.array(waypoints, dtype=np.int64)

@@ -105,7 +105,11 @@ class NBVAgent(Agent):
             parent, action = np.nonzero(nxt >= 0)
             position = nxt[parent, action]
             position_ok = in_sub[position]
-            parent, action, position = parent[position_ok], action[position_ok], position[position_ok]
+            parent, action, position = (
+                parent[position_ok],
+                action[position_ok],
+                position[position_ok],
+            )
             if not len(position):
                 break
             first = action if depth == 1 else first[parent]
@@ -113,9 +117,13 @@ class NBVAgent(Agent):
             beliefs, undetected = beliefs[parent], undetected[parent]
             if (world.t + depth) % cfg.n_vel == 0:
                 if searching:
-                    search_map = model.diffuse_search_map(search_map, mean_adjacency, cfg.diffusion_coef)
+                    search_map = model.diffuse_search_map(
+                        search_map, mean_adjacency, cfg.diffusion_coef
+                    )
                 if len(relevant):
-                    flat = model.predict_beliefs(beliefs.reshape(-1, graph.num_nodes), graph.transition_t)
+                    flat = model.predict_beliefs(
+                        beliefs.reshape(-1, graph.num_nodes), graph.transition_t
+                    )
                     beliefs = flat.reshape(beliefs.shape)
             view = fov[position]  # (K, N)
             if searching:

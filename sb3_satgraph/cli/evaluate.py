@@ -30,14 +30,19 @@ def parse_overrides(items: list[str]) -> dict:
         if not sep:
             raise ValueError(f"--set expects key=value, got {item!r}")
         if key not in allowed:
-            raise ValueError(f"--set: unknown option {key!r}; options: {', '.join(sorted(allowed))}")
+            raise ValueError(
+                f"--set: unknown option {key!r}; options: {', '.join(sorted(allowed))}"
+            )
         out[key] = _parse_value(value)
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="satgraph-eval", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="satgraph-eval",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--scenario", help="scenario name (see --list)")
     parser.add_argument("--list", action="store_true", help="list the scenarios and exit")
     parser.add_argument("--agents", help="comma-separated agents (default: the scenario's)")
@@ -46,9 +51,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local")
     parser.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
-    parser.add_argument("--out", default=None, help="output folder (default eval_output/<scenario>)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override an env option of the scenario (repeatable)")
+    parser.add_argument(
+        "--out", default=None, help="output folder (default eval_output/<scenario>)"
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override an env option of the scenario (repeatable)",
+    )
     parser.add_argument("--no-plots", action="store_true")
     args = parser.parse_args(argv)
     if args.list:
@@ -64,10 +76,14 @@ def main(argv: list[str] | None = None) -> int:
         result = evaluate(
             args.scenario,
             agents=args.agents.split(",") if args.agents else None,
-            episodes=args.episodes, seed=args.seed,
+            episodes=args.episodes,
+            seed=args.seed,
             out=args.out or f"eval_output/{args.scenario}",
-            overrides=parse_overrides(args.set), workers=args.workers,
-            backend=args.backend, address=args.address, make_plots=not args.no_plots,
+            overrides=parse_overrides(args.set),
+            workers=args.workers,
+            backend=args.backend,
+            address=args.address,
+            make_plots=not args.no_plots,
         )
     except ValueError as error:
         print(f"satgraph-eval: error: {error}", file=sys.stderr)
@@ -75,8 +91,10 @@ def main(argv: list[str] | None = None) -> int:
     for spec in result.skipped_agents:
         print(f"note: {spec} is not shipped; skipped")
     print((result.out / "summary.md").read_text())
-    print(f"wrote {result.out}/: steps.csv.gz, episodes.csv, summary.csv, summary.md"
-          + (f", {len(result.plots)} plots in plots/" if result.plots else ""))
+    print(
+        f"wrote {result.out}/: steps.csv.gz, episodes.csv, summary.csv, summary.md"
+        + (f", {len(result.plots)} plots in plots/" if result.plots else "")
+    )
     return 0
 
 

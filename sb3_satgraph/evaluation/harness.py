@@ -11,7 +11,13 @@ import pandas as pd
 
 from sb3_satgraph.evaluation import report
 from sb3_satgraph.evaluation.agents import check_agent, is_learned
-from sb3_satgraph.evaluation.runner import EpisodeTask, _freeze, episode_seed, load_result, run_tasks
+from sb3_satgraph.evaluation.runner import (
+    EpisodeTask,
+    _freeze,
+    episode_seed,
+    load_result,
+    run_tasks,
+)
 from sb3_satgraph.evaluation.scenarios import Scenario, get_scenario
 from sb3_satgraph.world.config import WorldConfig
 
@@ -100,16 +106,29 @@ def evaluate(
         for member in range(members[spec])
         for i in range(episodes)
     ]
-    (out / "run.json").write_text(json.dumps({
-        "scenario": scenario.name, "description": scenario.description, "agents": agents,
-        "episodes": episodes, "seed": seed, "overrides": overrides or {},
-        "points": [label for label, _ in points], "skipped_agents": skipped,
-    }, indent=2, default=str))
+    (out / "run.json").write_text(
+        json.dumps(
+            {
+                "scenario": scenario.name,
+                "description": scenario.description,
+                "agents": agents,
+                "episodes": episodes,
+                "seed": seed,
+                "overrides": overrides or {},
+                "points": [label for label, _ in points],
+                "skipped_agents": skipped,
+            },
+            indent=2,
+            default=str,
+        )
+    )
     run_tasks(tasks, out, backend=backend, workers=workers, address=address, progress=progress)
 
     results = [
-        ({"agent": t.agent, "member": t.member, "point": t.point, "episode": t.episode},
-         load_result(t.file(out)))
+        (
+            {"agent": t.agent, "member": t.member, "point": t.point, "episode": t.episode},
+            load_result(t.file(out)),
+        )
         for t in tasks
     ]
     steps = report.step_table(results)

@@ -37,7 +37,9 @@ def fraction_discovered(n_discovered: np.ndarray, num_targets: int) -> np.ndarra
     return n_discovered / num_targets
 
 
-def candidate_counts(beliefs: np.ndarray, known: np.ndarray, confidence: float = 0.95) -> np.ndarray:
+def candidate_counts(
+    beliefs: np.ndarray, known: np.ndarray, confidence: float = 0.95
+) -> np.ndarray:
     """Fewest nodes holding ``confidence`` of each target's belief; -1 if never discovered."""
     counts = np.full(len(known), -1, dtype=np.int64)
     if known.any():

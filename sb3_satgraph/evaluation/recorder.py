@@ -53,7 +53,9 @@ def _mean_pairwise_distance(cells: np.ndarray) -> float:
     return float(dist[upper].mean())
 
 
-def run_episode(env: SATGraphEnv, agent: Agent, seed: int, max_steps: int | None = None) -> EpisodeResult:
+def run_episode(
+    env: SATGraphEnv, agent: Agent, seed: int, max_steps: int | None = None
+) -> EpisodeResult:
     """Play one episode from ``env.reset(seed=seed)`` and record it."""
     obs, info = env.reset(seed=seed)
     agent.reset(env, seed)
@@ -89,7 +91,11 @@ def run_episode(env: SATGraphEnv, agent: Agent, seed: int, max_steps: int | None
         reward=np.array(rewards),
         candidates=metrics.candidate_counts(world.beliefs, world.known),
         j_max=metrics.no_observation_entropy(
-            world.prior_beliefs, world.prior_known, steps, env.config.n_vel, world.graph.transition_t
+            world.prior_beliefs,
+            world.prior_known,
+            steps,
+            env.config.n_vel,
+            world.graph.transition_t,
         ),
         mean_target_distance=float(np.mean(distances)),
     )

@@ -24,15 +24,21 @@ def step_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
     frames = []
     for key, r in results:
         steps = np.arange(r.steps + 1)
-        frames.append(pd.DataFrame({
-            **{k: key[k] for k in ("agent", "member", "point", "episode")},
-            "step": steps,
-            "search_entropy": r.search_entropy,
-            "entropy_decrease": metrics.entropy_decrease_rate(r.search_entropy, r.initial_search_entropy),
-            "track_entropy": r.track_entropy,
-            "target_entropy": r.target_entropy,
-            "discovered": metrics.fraction_discovered(r.n_discovered, r.num_targets),
-        }))
+        frames.append(
+            pd.DataFrame(
+                {
+                    **{k: key[k] for k in ("agent", "member", "point", "episode")},
+                    "step": steps,
+                    "search_entropy": r.search_entropy,
+                    "entropy_decrease": metrics.entropy_decrease_rate(
+                        r.search_entropy, r.initial_search_entropy
+                    ),
+                    "track_entropy": r.track_entropy,
+                    "target_entropy": r.target_entropy,
+                    "discovered": metrics.fraction_discovered(r.n_discovered, r.num_targets),
+                }
+            )
+        )
     return pd.concat(frames, ignore_index=True)
 
 
@@ -42,19 +48,22 @@ def episode_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
     for key, r in results:
         split = r.split()
         m = max(r.num_targets, 1)
-        rows.append({
-            **key,
-            "seed": r.seed,
-            "num_targets": r.num_targets,
-            "steps": r.steps,
-            "jbar": r.jbar if r.num_targets else np.nan,
-            "entropy_decrease": metrics.entropy_decrease_rate(
-                r.search_entropy[-1:], r.initial_search_entropy)[0],
-            "discovered": metrics.fraction_discovered(r.n_discovered[-1:], r.num_targets)[0],
-            "return": float(r.reward.sum()),
-            "mean_target_distance": r.mean_target_distance,
-            **{c: split[c] / m for c in metrics.CATEGORIES},
-        })
+        rows.append(
+            {
+                **key,
+                "seed": r.seed,
+                "num_targets": r.num_targets,
+                "steps": r.steps,
+                "jbar": r.jbar if r.num_targets else np.nan,
+                "entropy_decrease": metrics.entropy_decrease_rate(
+                    r.search_entropy[-1:], r.initial_search_entropy
+                )[0],
+                "discovered": metrics.fraction_discovered(r.n_discovered[-1:], r.num_targets)[0],
+                "return": float(r.reward.sum()),
+                "mean_target_distance": r.mean_target_distance,
+                **{c: split[c] / m for c in metrics.CATEGORIES},
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -79,8 +88,12 @@ def markdown(summary: pd.DataFrame) -> str:
     lines = []
     cols = [c for c in SUMMARY_METRICS if f"{c}_mean" in summary]
     for point, group in summary.groupby("point", sort=False):
-        lines += [f"### {point}", "", "| agent | " + " | ".join(SUMMARY_METRICS[c] for c in cols)
-                  + " | episodes |", "|---" * (len(cols) + 2) + "|"]
+        lines += [
+            f"### {point}",
+            "",
+            "| agent | " + " | ".join(SUMMARY_METRICS[c] for c in cols) + " | episodes |",
+            "|---" * (len(cols) + 2) + "|",
+        ]
         for _, row in group.iterrows():
             cells = []
             for c in cols:
@@ -120,7 +133,9 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def curve_plots(steps: pd.DataFrame, column: str, ylabel: str, out: Path, scenario: str) -> list[Path]:
+def curve_plots(
+    steps: pd.DataFrame, column: str, ylabel: str, out: Path, scenario: str
+) -> list[Path]:
     """Mean over episodes with a shaded +-1 std band, one line per agent, per point."""
     paths = []
     for point, group in steps.groupby("point", sort=False):
@@ -128,8 +143,9 @@ def curve_plots(steps: pd.DataFrame, column: str, ylabel: str, out: Path, scenar
         for agent, data in group.groupby("agent", sort=False):
             stats = data.groupby("step")[column].agg(["mean", "std"]).fillna(0.0)
             ax.plot(stats.index, stats["mean"], label=agent, lw=1.4)
-            ax.fill_between(stats.index, stats["mean"] - stats["std"],
-                            stats["mean"] + stats["std"], alpha=0.15)
+            ax.fill_between(
+                stats.index, stats["mean"] - stats["std"], stats["mean"] + stats["std"], alpha=0.15
+            )
         ax.set_ylim(0, 1.02)
         ax.legend(fontsize=8)
         paths.append(_save(fig, out / f"{column}_{_slug(point)}.png"))
@@ -163,8 +179,15 @@ def jbar_vs_targets_plots(episodes: pd.DataFrame, out: Path, scenario: str) -> l
         fig, ax = _axes(f"{scenario}: {obstacles}", "number of targets", "J-bar")
         for agent, rows in group.groupby("agent", sort=False):
             stats = rows.groupby("num_targets")["jbar"].agg(["mean", "std"]).fillna(0.0)
-            ax.errorbar(stats.index, stats["mean"], yerr=stats["std"], label=agent, capsize=3,
-                        marker="o", lw=1.2)
+            ax.errorbar(
+                stats.index,
+                stats["mean"],
+                yerr=stats["std"],
+                label=agent,
+                capsize=3,
+                marker="o",
+                lw=1.2,
+            )
         ax.legend(fontsize=8)
         paths.append(_save(fig, out / f"jbar_vs_targets_{obstacles}.png"))
     return paths
@@ -174,10 +197,12 @@ def jbar_vs_distance_plots(episodes: pd.DataFrame, out: Path, scenario: str) -> 
     """J-bar against the targets' mean distance (binned means, thesis Fig. 5.6)."""
     paths = []
     for point, group in episodes.groupby("point", sort=False):
-        fig, ax = _axes(f"{scenario}: {point}", "mean distance between targets (lattice steps)",
-                        "J-bar")
-        edges = np.linspace(group["mean_target_distance"].min(),
-                            group["mean_target_distance"].max() + 1e-9, 7)
+        fig, ax = _axes(
+            f"{scenario}: {point}", "mean distance between targets (lattice steps)", "J-bar"
+        )
+        edges = np.linspace(
+            group["mean_target_distance"].min(), group["mean_target_distance"].max() + 1e-9, 7
+        )
         centres = (edges[:-1] + edges[1:]) / 2
         for agent, rows in group.groupby("agent", sort=False):
             bins = np.digitize(rows["mean_target_distance"], edges) - 1

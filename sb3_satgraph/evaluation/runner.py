@@ -23,7 +23,14 @@ from tqdm import tqdm
 
 from sb3_satgraph.evaluation.recorder import EpisodeResult
 
-_ARRAYS = ("search_entropy", "track_entropy", "n_discovered", "target_entropy", "reward", "candidates")
+_ARRAYS = (
+    "search_entropy",
+    "track_entropy",
+    "n_discovered",
+    "target_entropy",
+    "reward",
+    "candidates",
+)
 
 
 @dataclass(frozen=True)
@@ -126,8 +133,12 @@ def _run_ray(tasks: list[EpisodeTask], root: Path, address: str | None, progress
 
 
 def run_tasks(
-    tasks: list[EpisodeTask], root: Path, backend: str = "local", workers: int | None = None,
-    address: str | None = None, progress: bool = True,
+    tasks: list[EpisodeTask],
+    root: Path,
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    progress: bool = True,
 ) -> list[EpisodeTask]:
     """Run the tasks whose result file does not exist yet; return those that were run."""
     todo = [t for t in tasks if not t.file(root).is_file()]

@@ -42,12 +42,12 @@ def _sample_graph_ppo_params(trial, n_actions: int, n_envs: int, additional_args
 
 def register_with_zoo() -> None:
     """Make ``ppo_mask``, ``SATGraphPolicy`` and the graph-policy sampler known to rl-zoo3."""
-    import sb3_satgraph  # noqa: F401  (registers the envs)
     from rl_zoo3 import hyperparams_opt
     from rl_zoo3.utils import ALGOS
     from sb3_contrib import MaskablePPO
     from stable_baselines3 import A2C, PPO
 
+    import sb3_satgraph  # noqa: F401  (registers the envs)
     from sb3_satgraph.policies import MaskableSATGraphPolicy, SATGraphPolicy
 
     ALGOS.setdefault("ppo_mask", MaskablePPO)
