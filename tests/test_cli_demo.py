@@ -1,4 +1,4 @@
-"""The demo command writes a frame and an animation."""
+"""The demo command writes the table, plots and an animation."""
 
 from __future__ import annotations
 
@@ -7,10 +7,12 @@ from PIL import Image
 from sb3_satgraph.cli.demo import main
 
 
-def test_demo_writes_frame_and_gif(tmp_path, capsys):
-    main(["--out", str(tmp_path), "--steps", "12", "--seed", "3"])
-    frame = Image.open(tmp_path / "final_frame.png")
-    assert frame.size == (15 * 24, 15 * 24)
-    gif = Image.open(tmp_path / "episode.gif")
-    assert gif.n_frames == 7
-    assert "wrote" in capsys.readouterr().out
+def test_demo_writes_summary_plots_and_gif(tmp_path, capsys):
+    assert main(["--out", str(tmp_path), "--episodes", "1", "--steps", "24", "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "| nbv3 |" in out and "wrote to" in out
+    assert (tmp_path / "summary.md").is_file() and list((tmp_path / "plots").glob("*.png"))
+    gifs = list(tmp_path.glob("episode_*.gif"))
+    assert len(gifs) == 1
+    gif = Image.open(gifs[0])
+    assert gif.n_frames == 7 and gif.size == (15 * 16, 15 * 16)

@@ -1,73 +1,71 @@
-"""``satgraph-demo``: run a short episode and save what it looked like.
+"""``satgraph-demo``: the pretrained search-and-track policy against the baselines.
 
-For now the demo drives the robot with uniformly random valid moves (the learned policy
-and the baselines arrive with the policy and evaluation modules) and writes the first and
-last frames plus an animated GIF to the output folder.
+Runs the ``demo`` scenario (15x15 cluttered maps, 1 to 6 unknown targets, 800 steps) for
+a handful of episodes with the shipped ``hetero:sat`` policy, NBV with horizon 1 and 3,
+greedy, lawnmower and random, prints the summary table, and writes the plots and an
+animated GIF of one episode of the learned policy to the output folder.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-import gymnasium as gym
-import numpy as np
-from PIL import Image
-from tqdm import tqdm
+from sb3_satgraph.evaluation import evaluate
+from sb3_satgraph.evaluation.agents import check_agent, make_agent
+from sb3_satgraph.evaluation.animation import record_gif
+from sb3_satgraph.evaluation.runner import episode_seed
+from sb3_satgraph.evaluation.scenarios import get_scenario
 
-import sb3_satgraph  # noqa: F401  (registers the envs)
-
-
-def run_demo(out: Path, steps: int = 200, seed: int = 0, env_id: str = "SATGraph-SAT-v0") -> dict:
-    """Run one episode of ``env_id`` for up to ``steps`` steps and save its frames.
-
-    Returns
-    -------
-    dict
-        ``final_frame``, ``gif`` (paths) and the last ``info``.
-    """
-    out.mkdir(parents=True, exist_ok=True)
-    env = gym.make(env_id, render_mode="rgb_array")
-    rng = np.random.default_rng(seed)
-    obs, info = env.reset(seed=seed)
-    frames = [env.render()]
-    total = 0.0
-    for _ in tqdm(range(steps), desc=f"{env_id} (random moves)", unit="step"):
-        valid = np.flatnonzero(obs["action_mask"])
-        obs, reward, terminated, truncated, info = env.step(int(valid[rng.integers(len(valid))]))
-        total += reward
-        frames.append(env.render())
-        if terminated or truncated:
-            break
-    env.close()
-    final = out / "final_frame.png"
-    Image.fromarray(frames[-1]).save(final)
-    gif = out / "episode.gif"
-    images = [Image.fromarray(f) for f in frames[::2]]
-    images[0].save(gif, save_all=True, append_images=images[1:], duration=80, loop=0)
-    info = dict(info, total_reward=total, steps=len(frames) - 1)
-    return {"final_frame": final, "gif": gif, "info": info}
+DEMO_AGENTS = ("hetero:sat", "nbv1", "nbv3", "greedy", "lawnmower", "random")
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="satgraph-demo", description=__doc__)
     parser.add_argument("--out", type=Path, default=Path("demo_output"))
-    parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--env", default="SATGraph-SAT-v0")
+    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=2024)
+    parser.add_argument("--steps", type=int, default=None, help="episode length (default 800)")
+    parser.add_argument("--workers", type=int, default=None)
     args = parser.parse_args(argv)
-    if args.steps < 1:
-        parser.error(f"--steps must be >= 1, got {args.steps}")
-    result = run_demo(args.out, args.steps, args.seed, args.env)
-    info = result["info"]
-    print(
-        f"{info['steps']} steps: search entropy {info['search_entropy']:.1f} bits, "
-        f"track entropy {info['track_entropy']:.1f} bits, "
-        f"{info['n_discovered']}/{info['num_targets']} targets discovered, "
-        f"return {info['total_reward']:.1f}"
+    if args.episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    agents = []
+    for spec in DEMO_AGENTS:
+        try:
+            check_agent(spec)
+            agents.append(spec)
+        except ValueError as error:
+            print(f"note: skipping {spec}: {error}")
+    overrides = {} if args.steps is None else {"max_steps": args.steps}
+    result = evaluate(
+        "demo",
+        agents=agents,
+        episodes=args.episodes,
+        seed=args.seed,
+        out=args.out,
+        overrides=overrides,
+        workers=args.workers,
     )
-    print(f"wrote {result['final_frame']} and {result['gif']}")
+    print((result.out / "summary.md").read_text())
+
+    star = agents[0]
+    options = get_scenario("demo").points(overrides)[0][1]
+    gif = record_gif(
+        options,
+        make_agent(star),
+        episode_seed(args.seed, "all", 0),
+        args.out / f"episode_{star.replace(':', '-')}.gif",
+    )
+    print(f"wrote to {args.out}/:")
+    print("  summary.md, summary.csv   the table above (mean / std over episodes)")
+    print("  episodes.csv, steps.csv.gz  per-episode and per-step metrics")
+    for path in result.plots:
+        print(f"  {path.relative_to(args.out)}")
+    print(f"  {gif.relative_to(args.out)}   one episode of {star}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

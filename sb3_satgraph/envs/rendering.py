@@ -3,7 +3,7 @@
 Drawn with numpy alone (a matplotlib figure per frame would cost ~50 ms): the map with
 north up (obstacles dark grey), the search-entropy heat map on free cells (pale = 0 bits,
 red = 1 bit), the belief mass as a blue overlay, the field of view outlined in black, the
-robot as a white disc and the true targets as green (discovered) or magenta
+robot as a white disc (its recent trail as grey dots) and the true targets as green (discovered) or magenta
 (undiscovered) diamonds.
 """
 
@@ -20,6 +20,7 @@ _ROBOT = np.array([255, 255, 255], dtype=np.uint8)
 _ROBOT_EDGE = np.array([0, 0, 0], dtype=np.uint8)
 _TARGET_KNOWN = np.array([0, 190, 60], dtype=np.uint8)
 _TARGET_UNKNOWN = np.array([230, 0, 230], dtype=np.uint8)
+_TRAIL = np.array([60, 60, 60], dtype=np.uint8)
 
 
 def _heat_lut() -> np.ndarray:
@@ -48,13 +49,14 @@ class Renderer:
         self._disc = radius <= c * 0.32
         self._disc_edge = (radius <= c * 0.4) & ~self._disc
         self._diamond = (np.abs(yy) + np.abs(xx)) <= c * 0.3
+        self._dot = radius <= max(1.0, c * 0.12)
 
     def _cell_slice(self, grid_size: int, row: int, col: int) -> tuple[slice, slice]:
         top = (grid_size - 1 - row) * self.cell
         return slice(top, top + self.cell), slice(col * self.cell, (col + 1) * self.cell)
 
-    def render(self, world: SearchTrackWorld) -> np.ndarray:
-        """The current frame."""
+    def render(self, world: SearchTrackWorld, trail: list[int] | None = None) -> np.ndarray:
+        """The current frame; ``trail`` (robot nodes, oldest first) is drawn as dots."""
         graph = world.graph
         g, c = graph.grid_size, self.cell
         colors = np.tile(_OBSTACLE, (g, g, 1))
@@ -76,6 +78,10 @@ class Renderer:
             rs, cs = self._cell_slice(g, rows[node], cols[node])
             color = _TARGET_KNOWN if world.known[j] else _TARGET_UNKNOWN
             image[rs, cs][self._diamond] = color
+
+        for node in (trail or [])[:-1]:
+            rs, cs = self._cell_slice(g, rows[node], cols[node])
+            image[rs, cs][self._dot] = _TRAIL
 
         rs, cs = self._cell_slice(g, rows[world.robot], cols[world.robot])
         image[rs, cs][self._disc_edge] = _ROBOT_EDGE

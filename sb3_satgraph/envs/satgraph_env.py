@@ -50,6 +50,8 @@ class SATGraphEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 8}
+    #: Robot positions drawn as its trail in rendered frames.
+    TRAIL_LENGTH = 40
 
     def __init__(
         self,
@@ -132,6 +134,7 @@ class SATGraphEnv(gym.Env):
         self._builder.attach(self.world)
         self._started = True
         self._invalid = False
+        self._trail = [self.world.robot]
         if self.render_mode == "human":
             self.render()
         return self._builder.build(self.world), self._info()
@@ -148,6 +151,8 @@ class SATGraphEnv(gym.Env):
             raise ValueError(f"action must be an integer in 0..3, got {action!r}")
         result = self.world.step(direction)
         self._invalid = result.invalid_action
+        self._trail.append(self.world.robot)
+        del self._trail[: -self.TRAIL_LENGTH]
         if self.render_mode == "human":
             self.render()
         return (
@@ -173,7 +178,7 @@ class SATGraphEnv(gym.Env):
             from sb3_satgraph.envs.rendering import Renderer
 
             self._renderer = Renderer(self._cell_pixels)
-        frame = self._renderer.render(self.world)
+        frame = self._renderer.render(self.world, self._trail)
         if self.render_mode == "rgb_array":
             return frame
         self._show(frame)

@@ -137,7 +137,10 @@ def evaluate(
     steps.to_csv(out / "steps.csv.gz", index=False)
     table.to_csv(out / "episodes.csv", index=False)
     summary.to_csv(out / "summary.csv", index=False)
-    header = f"# {scenario.name}\n\n{scenario.description}. {episodes} episodes per agent and point, base seed {seed}.\n\n"
+    header = (
+        f"# {scenario.name}\n\n{scenario.description}. {episodes} episodes per agent and "
+        f"point, base seed {seed}.\n\n"
+    )
     (out / "summary.md").write_text(header + report.markdown(summary))
     paths = []
     if make_plots:

@@ -120,6 +120,35 @@ SCENARIOS: dict[str, Scenario] = {
             plots=("discovered", "thresholds"),
             agents=("nbv3", "nbv3-search", "hetero:sat", "hetero:sat-track3"),
         ),
+        *(
+            Scenario(
+                name=f"heldout-{task}",
+                description=f"The {env_id} training set-up on held-out seeds (pretrained {task})",
+                env=options,
+                plots=plots,
+                agents=(*BASELINE_AGENTS, f"hetero:{task}"),
+            )
+            for task, env_id, options, plots in (
+                (
+                    "sat",
+                    "SATGraph-SAT-v0",
+                    dict(task="sat", num_targets=(1, 6), max_steps=800),
+                    ("discovered", "thresholds"),
+                ),
+                (
+                    "search",
+                    "SATGraph-Search-v0",
+                    dict(task="search", num_targets=0, search_init="mixed"),
+                    ("entropy_decrease",),
+                ),
+                (
+                    "track",
+                    "SATGraph-Track-v0",
+                    dict(task="track", num_targets=(1, 6), max_steps=250),
+                    ("thresholds",),
+                ),
+            )
+        ),
         Scenario(
             name="demo",
             description="The demo: search and track, 15x15 cluttered, 1 to 6 targets",

@@ -1,0 +1,145 @@
+"""rl-zoo style training end to end, resumption, and the shipped models."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sb3_satgraph import SATGraphEnv
+from sb3_satgraph.cli.train import build_zoo_argv
+from sb3_satgraph.evaluation import evaluate
+from sb3_satgraph.pretrained import available_models, load_pretrained, model_path
+from sb3_satgraph.training import default_config, latest_checkpoint
+
+BIN = Path(sys.executable).parent
+TINY = [
+    "--env-kwargs",
+    "grid_size:7",
+    "max_steps:40",
+    "num_targets:2",
+    "-params",
+    "n_envs:2",
+    "n_steps:64",
+    "batch_size:32",
+    "n_epochs:1",
+    "policy_kwargs:dict(hidden_dim=16)",
+]
+
+
+def _train(tmp_path, *extra):
+    command = [
+        str(BIN / "satgraph-train"),
+        "--algo",
+        "ppo",
+        "--env",
+        "SATGraph-SAT-v0",
+        "--seed",
+        "1",
+        "-f",
+        str(tmp_path / "logs"),
+        "--eval-freq",
+        "-1",
+        *TINY,
+        *extra,
+    ]
+    return subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+
+
+def test_train_enjoy_and_evaluate_end_to_end(tmp_path):
+    done = _train(tmp_path, "-n", "256", "--save-freq", "128")
+    assert done.returncode == 0, done.stderr[-2000:]
+    run = tmp_path / "logs" / "ppo" / "SATGraph-SAT-v0_1"
+    model = run / "SATGraph-SAT-v0.zip"
+    assert model.is_file()
+    monitor = (run / "0.monitor.csv").read_text().splitlines()
+    assert monitor[1] == "r,l,t,search_entropy,track_entropy,n_discovered,num_targets"
+
+    checkpoint, steps = latest_checkpoint(run)
+    assert steps == 256 and checkpoint.name == "rl_model_256_steps.zip"
+    resumed = _train(tmp_path, "-n", "512", "--save-freq", "128", "--resume", str(run))
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "at step 256: 256 steps to go" in resumed.stdout
+    assert (tmp_path / "logs" / "ppo" / "SATGraph-SAT-v0_2" / "rl_model_512_steps.zip").is_file()
+
+    enjoy = subprocess.run(
+        [
+            str(BIN / "satgraph-enjoy"),
+            "--algo",
+            "ppo",
+            "--env",
+            "SATGraph-SAT-v0",
+            "-f",
+            str(tmp_path / "logs"),
+            "--exp-id",
+            "1",
+            "--no-render",
+            "-n",
+            "60",
+            "--env-kwargs",
+            "grid_size:7",
+            "max_steps:40",
+            "num_targets:2",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert enjoy.returncode == 0, enjoy.stderr[-2000:]
+    assert "Mean reward" in enjoy.stdout
+
+    result = evaluate(
+        "sat-11",
+        agents=[str(model), "random"],
+        episodes=1,
+        workers=1,
+        out=tmp_path / "eval",
+        overrides={"grid_size": 7, "max_steps": 30, "num_targets": 2},
+        progress=False,
+        make_plots=False,
+    )
+    assert set(result.summary["agent"]) == {str(model), "random"}
+
+
+def test_default_config_and_resume_arguments(tmp_path):
+    assert default_config("ppo").name == "ppo.yml" and default_config("ppo_mask").is_file()
+    with pytest.raises(ValueError, match="no zoo config"):
+        default_config("dqn")
+    with pytest.raises(ValueError, match="no checkpoint"):
+        build_zoo_argv(["--env", "SATGraph-SAT-v0", "--resume", str(tmp_path)])
+    (tmp_path / "rl_model_1000_steps.zip").write_bytes(b"")
+    argv = build_zoo_argv(["--env", "SATGraph-SAT-v0", "--resume", str(tmp_path)])
+    assert argv[argv.index("-n") + 1] == str(3_000_000 - 1000)  # the config's 3e6 budget
+    assert argv[argv.index("-i") + 1].endswith("rl_model_1000_steps.zip")
+
+
+SHIPPED = sorted(available_models())
+
+
+def test_the_three_tasks_ship_a_model():
+    for task in ("sat", "search", "track"):
+        assert model_path(task).is_file()
+    with pytest.raises(ValueError, match="available"):
+        load_pretrained("nope")
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_model_acts_on_its_env(name):
+    meta = available_models()[name]
+    model = load_pretrained(name)
+    for key in ("env_id", "seed", "timesteps", "git_commit", "config"):
+        assert key in meta
+    env = SATGraphEnv(task=meta["task"], num_targets=3, max_steps=30)
+    obs, _ = env.reset(seed=99)
+    for _ in range(30):
+        action, _ = model.predict(obs, deterministic=True)
+        assert obs["action_mask"][int(action)] == 1
+        obs, *_ = env.step(int(action))
+    big = SATGraphEnv(task=meta["task"], grid_size=21, num_targets=3)
+    obs, _ = big.reset(seed=1)
+    assert obs["action_mask"][int(model.policy.predict_graph(obs))] == 1
+    assert np.isfinite(meta["timesteps"])
