@@ -3,8 +3,8 @@
 Drawn with numpy alone (a matplotlib figure per frame would cost ~50 ms): the map with
 north up (obstacles dark grey), the search-entropy heat map on free cells (pale = 0 bits,
 red = 1 bit), the belief mass as a blue overlay, the field of view outlined in black, the
-robot as a white disc (its recent trail as grey dots) and the true targets as green (discovered) or magenta
-(undiscovered) diamonds.
+robot as a white disc (its recent trail as grey dots) and the true targets as green
+(discovered) or magenta (undiscovered) diamonds.
 """
 
 from __future__ import annotations
