@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test demo bench lint clean
+.PHONY: install test demo bench lint results pretrained notebooks clean
 
 install: $(STAMP)
 
@@ -17,18 +17,32 @@ $(STAMP): setup.cfg pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# The notebooks run in quick mode (2 short episodes) in a scratch folder of their own.
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 tests
+	SATGRAPH_QUICK=1 SATGRAPH_QUICK_DIR=$$(mktemp -d) $(BIN)/python -m pytest -n 2 tests --nbmake notebooks
 
 demo: $(STAMP)
 	$(BIN)/satgraph-demo --out demo_output
 
+# Every experiment of thesis chapter 5 -> results/, docs/figures/, docs/results.md (long).
+results: $(STAMP)
+	$(BIN)/python scripts/make_results.py
+
+# Train (or resume) the shipped models into sb3_satgraph/models/ (hours).
+pretrained: $(STAMP)
+	scripts/train_all_pretrained.sh
+
+notebooks: $(STAMP)
+	$(BIN)/python scripts/make_notebooks.py
+
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_env.py
+	$(BIN)/python benchmarks/bench_policy.py
+	$(BIN)/python benchmarks/bench_baselines.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check sb3_satgraph tests benchmarks
-	$(BIN)/ruff format --check sb3_satgraph tests benchmarks
+	$(BIN)/ruff check sb3_satgraph tests benchmarks scripts
+	$(BIN)/ruff format --check sb3_satgraph tests benchmarks scripts
 
 clean:
 	rm -rf $(VENV) build *.egg-info demo_output

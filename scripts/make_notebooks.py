@@ -1,0 +1,126 @@
+"""Write the analysis notebooks (outputs stripped). Re-run after editing this file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat as nbf
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SETUP = """\
+# Quick mode (SATGRAPH_QUICK=1, used by `make test`): 2 short episodes per agent.
+# Full mode reloads results/<scenario>/ written by `make results` (or runs it).
+from sb3_satgraph.evaluation.experiments import run_experiment, show"""
+
+
+def experiment_notebook(title: str, intro: str, scenarios: list[tuple[str, str]]):
+    cells = [nbf.v4.new_markdown_cell(f"# {title}\n\n{intro}"), nbf.v4.new_code_cell(SETUP)]
+    for scenario, text in scenarios:
+        cells.append(nbf.v4.new_markdown_cell(text))
+        cells.append(nbf.v4.new_code_cell(f'result = run_experiment("{scenario}")\nshow(result)'))
+    return cells
+
+
+NOTEBOOKS = {
+    "02_pure_search.ipynb": experiment_notebook(
+        "Pure search (thesis Figs. 5.3-5.5)",
+        "Entropy decrease rate over time on empty and cluttered maps of three sizes.",
+        [
+            ("search-15", "## 15x15, the training size (Fig. 5.3)"),
+            ("search-11", "## 11x11, small scale (Fig. 5.4)"),
+            ("search-21", "## 21x21, large scale (Fig. 5.5)"),
+        ],
+    ),
+    "03_pure_tracking.ipynb": experiment_notebook(
+        "Pure tracking (thesis Figs. 5.6-5.8)",
+        "Targets known at reset; J-bar against the targets' spread and their number.",
+        [
+            ("track-2", "## Two targets: J-bar vs their mean distance (Fig. 5.6)"),
+            ("track-n", "## 1 to 20 targets (Figs. 5.7, 5.8)"),
+        ],
+    ),
+    "04_search_and_track.ipynb": experiment_notebook(
+        "Search and track (thesis Figs. 5.9-5.18, Table 5.1)",
+        "Unknown targets: J-bar vs their number, discoveries over time, tracking at the end.",
+        [
+            ("sat-11", "## 11x11 (Figs. 5.9-5.13)"),
+            ("sat-15", "## 15x15 (Figs. 5.14-5.16)"),
+            ("sat-21", "## 21x21 with 20 targets (Figs. 5.17, 5.18, Table 5.1)"),
+        ],
+    ),
+    "05_tradeoff.ipynb": experiment_notebook(
+        "The search / track trade-off (thesis Figs. 5.19, 5.20, Table 5.2)",
+        "NBV, its search-prioritised variant and the learned policy, 15x15 with 20 targets.",
+        [("tradeoff", "## 15x15, 20 targets")],
+    ),
+}
+
+TOUR = [
+    nbf.v4.new_markdown_cell(
+        "# A tour: the environment, its graph observation, the policy and a training run"
+    ),
+    nbf.v4.new_code_cell("""\
+import os
+import gymnasium as gym
+import matplotlib.pyplot as plt
+import numpy as np
+import torch as th
+import sb3_satgraph  # registers the SATGraph-* envs
+
+QUICK = os.environ.get("SATGRAPH_QUICK", "") not in ("", "0")
+env = gym.make("SATGraph-SAT-v0", render_mode="rgb_array")
+obs, info = env.reset(seed=0)
+print(info)
+plt.imshow(env.render()); plt.axis("off");"""),
+    nbf.v4.new_markdown_cell(
+        "The observation is a padded graph: node features `[is_robot, H, xi, is_abstract, dx, dy]`, "
+        "masks, the edge index, the robot and its neighbours."
+    ),
+    nbf.v4.new_code_cell("""\
+for key, value in obs.items():
+    print(f"{key:12s} {value.shape} {value.dtype}")
+n = int(obs["node_mask"].sum()) - 1
+print(f"{n} place nodes, {int(obs['edge_mask'].sum())} directed edges")"""),
+    nbf.v4.new_markdown_cell(
+        "The policy decodes a batch of observations into one PyG `HeteroData` graph."
+    ),
+    nbf.v4.new_code_cell("""\
+from sb3_satgraph.policies import decode_observation
+batch = {k: th.as_tensor(v[None]) for k, v in obs.items()}
+print(decode_observation(batch))"""),
+    nbf.v4.new_markdown_cell(
+        "A short PPO run with the graph policy, then a comparison on fresh seeds."
+    ),
+    nbf.v4.new_code_cell("""\
+from stable_baselines3 import PPO
+from sb3_satgraph.policies import SATGraphPolicy
+
+train_env = gym.make("SATGraph-SAT-v0", grid_size=9, max_steps=100, reward_scale=0.1)
+model = PPO(SATGraphPolicy, train_env, n_steps=256, batch_size=64, n_epochs=4, seed=0,
+            policy_kwargs=dict(gnn="hetero", hidden_dim=32), verbose=0)
+model.learn(512 if QUICK else 20_000, progress_bar=not QUICK)"""),
+    nbf.v4.new_code_cell("""\
+from sb3_satgraph.baselines import RandomAgent
+from sb3_satgraph.evaluation import run_episode
+from sb3_satgraph.evaluation.agents import LearnedAgent
+
+eval_env = sb3_satgraph.SATGraphEnv(grid_size=9, max_steps=100)
+for agent in (RandomAgent(), LearnedAgent(model, "ppo")):
+    results = [run_episode(eval_env, agent, seed=1000 + i) for i in range(2 if QUICK else 20)]
+    print(f"{agent.name:8s} J-bar {np.mean([r.jbar for r in results]):.3f}  "
+          f"return {np.mean([r.reward.sum() for r in results]):.1f}")"""),
+]
+
+
+def main() -> None:
+    (ROOT / "notebooks").mkdir(exist_ok=True)
+    metadata = {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}}
+    for name, cells in {"01_tour.ipynb": TOUR, **NOTEBOOKS}.items():
+        nb = nbf.v4.new_notebook(cells=cells, metadata=metadata)
+        nbf.write(nb, ROOT / "notebooks" / name)
+        print("wrote", name)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,95 @@
+"""Regenerate docs/results.md: run every thesis experiment and put it beside the thesis.
+
+    make results                       # 50 episodes per point (hours on 2 cores)
+    SATGRAPH_EPISODES=10 make results  # fewer episodes, same page
+    python scripts/make_results.py --only heldout-sat,heldout-search,heldout-track
+
+Results land in results/<scenario>/ (resumable: episodes already there are kept), the
+figures in docs/figures/<scenario>/. Every number on the page comes from those files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pandas as pd
+
+from sb3_satgraph.evaluation.experiments import run_experiment
+from sb3_satgraph.evaluation.report import markdown
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: The thesis's finding for each experiment, as its text states it (chapter 5).
+THESIS = {
+    "heldout-sat": "Not a thesis experiment: the training set-up on held-out seeds.",
+    "heldout-search": "Not a thesis experiment: the training set-up on held-out seeds.",
+    "heldout-track": "Not a thesis experiment: the training set-up on held-out seeds.",
+    "search-15": "Fig. 5.3: the learned policy decreases entropy fastest most of the time, on "
+    "empty and cluttered maps; NBV m_p=3 catches up around step 500 (empty).",
+    "search-11": "Fig. 5.4: GCN and ours best on empty maps; ours fastest on cluttered maps; "
+    "NBV m_p=3 beats m_p=1 once the rate exceeds 80 %.",
+    "search-21": "Fig. 5.5: ours better than NBV only for the first 350 steps on empty maps; "
+    "on cluttered maps better until ~1300 steps (rate > 95 %).",
+    "track-2": "Fig. 5.6: J-bar falls as the targets' mean distance grows; NBV m_p=3 slightly "
+    "better below 5 cells, ours degrades more slowly beyond.",
+    "track-n": "Figs. 5.7, 5.8: J-bar drops with the number of targets, ever more slowly; ours "
+    "best with several targets and keeps the most of 20 targets tracked.",
+    "sat-11": "Figs. 5.9-5.13: NBV m_p=3 has the best J-bar up to 15 targets; ours discovers "
+    "targets fastest but tracks 5 targets worse at the end.",
+    "sat-15": "Figs. 5.14-5.16: beyond 5 targets all methods but GCN have close J-bar; ours "
+    "searches best and tracks less well.",
+    "sat-21": "Figs. 5.17, 5.18, Table 5.1 (J-bar, empty / cluttered): NBV m_p=1 0.435 / 0.445, "
+    "NBV m_p=3 0.453 / 0.449, GCN 0.447 / 0.431, static attention 0.440 / 0.430, "
+    "ours 0.416 / 0.443; ours discovers fastest.",
+    "tradeoff": "Figs. 5.19, 5.20, Table 5.2 (J-bar, empty / cluttered): NBV m_p=3 0.504 / 0.517, "
+    "NBV search prioritised 0.425 / 0.445, ours (w=1,1) 0.495 / 0.503, ours "
+    "(w_search=0.5, w_track=3) 0.546 / 0.585.",
+}
+ORDER = list(THESIS)
+
+
+def section(scenario: str) -> str:
+    result = run_experiment(scenario)
+    run = json.loads((result.out / "run.json").read_text())
+    lines = [
+        f"## {scenario}",
+        "",
+        f"*{run['description']}.* {run['episodes']} episodes per "
+        f"agent and point, base seed {run['seed']}.",
+        "",
+        f"**Thesis:** {THESIS[scenario]}",
+        "",
+    ]
+    if run.get("skipped_agents"):
+        lines += [f"Not shipped, so not run: {', '.join(run['skipped_agents'])}.", ""]
+    lines.append(markdown(pd.read_csv(result.out / "summary.csv")))
+    for path in result.figures:
+        lines.append(f"![{path.stem}](figures/{scenario}/{path.name})")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--only", help="comma-separated scenarios (default: all)")
+    args = parser.parse_args()
+    scenarios = args.only.split(",") if args.only else ORDER
+    page = ROOT / "docs" / "results.md"
+    sections = {}
+    marker = "<!-- scenario:"
+    if page.exists():  # keep the sections of scenarios not re-run now
+        for chunk in page.read_text().split(marker)[1:]:
+            name, _, body = chunk.partition("-->")
+            sections[name.strip()] = body.strip("\n")
+    for scenario in scenarios:
+        sections[scenario] = section(scenario)
+    head = (ROOT / "docs" / "results_intro.md").read_text()
+    body = [f"{marker} {name} -->\n{sections[name]}\n" for name in ORDER if name in sections]
+    page.write_text(head + "\n" + "\n".join(body))
+    print(f"wrote {page}")
+
+
+if __name__ == "__main__":
+    main()
