@@ -74,8 +74,9 @@ obs, info = env.reset(seed=0)
 print(info)
 plt.imshow(env.render()); plt.axis("off");"""),
     nbf.v4.new_markdown_cell(
-        "The observation is a padded graph: node features `[is_robot, H, xi, is_abstract, dx, dy]`, "
-        "masks, the edge index, the robot and its neighbours."
+        "The observation is a padded graph: node features "
+        "`[is_robot, H, xi, is_abstract, dx, dy]`, masks, the edge index, the robot and its "
+        "neighbours."
     ),
     nbf.v4.new_code_cell("""\
 for key, value in obs.items():
