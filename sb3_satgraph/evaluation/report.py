@@ -58,7 +58,9 @@ def episode_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
                 "entropy_decrease": metrics.entropy_decrease_rate(
                     r.search_entropy[-1:], r.initial_search_entropy
                 )[0],
-                "discovered": metrics.fraction_discovered(r.n_discovered[-1:], r.num_targets)[0],
+                "discovered": metrics.fraction_discovered(r.n_discovered[-1:], r.num_targets)[0]
+                if r.num_targets
+                else np.nan,
                 "return": float(r.reward.sum()),
                 "mean_target_distance": r.mean_target_distance,
                 **{c: split[c] / m for c in metrics.CATEGORIES},
