@@ -87,6 +87,10 @@ def main() -> None:
         sections[scenario] = section(scenario)
     head = (ROOT / "docs" / "results_intro.md").read_text()
     body = [f"{marker} {name} -->\n{sections[name]}\n" for name in ORDER if name in sections]
+    missing = [name for name in ORDER if name not in sections]
+    if missing:
+        head += (f"\n**Not run in this revision:** {', '.join(missing)} "
+                 f"(`python scripts/make_results.py --only {','.join(missing)}`).\n")
     page.write_text(head + "\n" + "\n".join(body))
     print(f"wrote {page}")
 
