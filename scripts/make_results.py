@@ -89,8 +89,10 @@ def main() -> None:
     body = [f"{marker} {name} -->\n{sections[name]}\n" for name in ORDER if name in sections]
     missing = [name for name in ORDER if name not in sections]
     if missing:
-        head += (f"\n**Not run in this revision:** {', '.join(missing)} "
-                 f"(`python scripts/make_results.py --only {','.join(missing)}`).\n")
+        head += (
+            f"\n**Not run in this revision:** {', '.join(missing)} "
+            f"(`python scripts/make_results.py --only {','.join(missing)}`).\n"
+        )
     page.write_text(head + "\n" + "\n".join(body))
     print(f"wrote {page}")
 
