@@ -47,7 +47,7 @@ def episode_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
     rows = []
     for key, r in results:
         split = r.split()
-        m = max(r.num_targets, 1)
+        m = r.num_targets or np.nan  # no targets: tracking does not apply
         rows.append(
             {
                 **key,
