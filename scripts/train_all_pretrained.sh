@@ -8,3 +8,5 @@ $PY scripts/train_pretrained.py --task search --gnn hetero           --steps 120
 $PY scripts/train_pretrained.py --task track  --gnn hetero           --steps 120000
 $PY scripts/train_pretrained.py --task sat    --gnn gcn              --steps 120000
 $PY scripts/train_pretrained.py --task sat    --gnn static_attention --steps 120000
+# The thesis's tracking-weighted policy of the trade-off experiment (Table 5.2).
+$PY scripts/train_pretrained.py --task sat --gnn hetero --steps 120000 --w-search 0.5 --w-track 3.0 --variant track3

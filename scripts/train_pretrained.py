@@ -36,10 +36,13 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--n-epochs", type=int, default=10)
     parser.add_argument("--save-freq", type=int, default=16000)
+    parser.add_argument("--w-search", type=float, default=1.0, help="reward weight (env option)")
+    parser.add_argument("--w-track", type=float, default=1.0, help="reward weight (env option)")
+    parser.add_argument("--variant", default="", help="suffix of the model name, e.g. track3")
     args = parser.parse_args()
 
     env_id = ENV_OF_TASK[args.task]
-    name = f"{args.gnn}-{args.task}"
+    name = f"{args.gnn}-{args.task}" + (f"-{args.variant}" if args.variant else "")
     log_root = ROOT / "logs" / "pretrained" / name
     params = [f"n_epochs:{args.n_epochs}", f"policy_kwargs:dict(gnn='{args.gnn}',hidden_dim=64)"]
     command = [
