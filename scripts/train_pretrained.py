@@ -43,6 +43,10 @@ def main() -> None:
 
     env_id = ENV_OF_TASK[args.task]
     name = f"{args.gnn}-{args.task}" + (f"-{args.variant}" if args.variant else "")
+    shipped = ROOT / "sb3_satgraph" / "models" / f"{name}.json"
+    if shipped.exists() and json.loads(shipped.read_text())["timesteps"] >= args.steps:
+        print(f"{name}: shipped with >= {args.steps} steps, nothing to do")
+        return
     log_root = ROOT / "logs" / "pretrained" / name
     params = [f"n_epochs:{args.n_epochs}", f"policy_kwargs:dict(gnn='{args.gnn}',hidden_dim=64)"]
     command = [
