@@ -71,6 +71,14 @@ def main() -> None:
         "-params",
         *params,
     ]
+    if (args.w_search, args.w_track) != (1.0, 1.0):
+        # --env-kwargs replaces the config's env_kwargs, so the reward scale is repeated.
+        command += [
+            "--env-kwargs",
+            "reward_scale:0.1",
+            f"w_search:{args.w_search}",
+            f"w_track:{args.w_track}",
+        ]
     checkpoints = list((log_root / "ppo").glob(f"{env_id}_*/rl_model_*_steps.zip"))
     if checkpoints:  # resume the run folder holding the newest checkpoint
         newest = max(checkpoints, key=lambda p: int(p.stem.split("_")[2]))
@@ -102,6 +110,8 @@ def main() -> None:
         "timesteps": int(model.num_timesteps),
         "config": "zoo_configs/ppo.yml",
         "overrides": params,
+        "w_search": args.w_search,
+        "w_track": args.w_track,
         "wall_clock_s": round(previous.get("wall_clock_s", 0.0) + wall, 1),
         "git_commit": commit,
     }
