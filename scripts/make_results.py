@@ -50,8 +50,8 @@ THESIS = {
 ORDER = list(THESIS)
 
 
-def section(scenario: str) -> str:
-    result = run_experiment(scenario)
+def section(scenario: str, workers: int | None = None) -> str:
+    result = run_experiment(scenario, workers=workers)
     run = json.loads((result.out / "run.json").read_text())
     lines = [
         f"## {scenario}",
@@ -74,6 +74,7 @@ def section(scenario: str) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--only", help="comma-separated scenarios (default: all)")
+    parser.add_argument("--workers", type=int, help="local processes (default: all cores)")
     args = parser.parse_args()
     scenarios = args.only.split(",") if args.only else ORDER
     page = ROOT / "docs" / "results.md"
@@ -84,7 +85,7 @@ def main() -> None:
             name, _, body = chunk.partition("-->")
             sections[name.strip()] = body.strip("\n")
     for scenario in scenarios:
-        sections[scenario] = section(scenario)
+        sections[scenario] = section(scenario, args.workers)
     head = (ROOT / "docs" / "results_intro.md").read_text()
     body = [f"{marker} {name} -->\n{sections[name]}\n" for name in ORDER if name in sections]
     missing = [name for name in ORDER if name not in sections]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -94,7 +95,9 @@ def main() -> None:
     model = PPO.load(final, device="cpu")
     out = ROOT / "sb3_satgraph" / "models"
     out.mkdir(exist_ok=True)
-    shutil.copy(final, out / f"{name}.zip")
+    # Atomic: an evaluation globbing models/ never loads a half-copied file.
+    shutil.copy(final, out / f".{name}.zip.tmp")
+    os.replace(out / f".{name}.zip.tmp", out / f"{name}.zip")
     meta_path = out / f"{name}.json"
     previous = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     commit = subprocess.run(

@@ -122,3 +122,27 @@ def test_cli_runs_a_scenario(tmp_path, capsys):
     assert code == 0
     out = capsys.readouterr().out
     assert "entropy decrease rate" in out and (tmp_path / "plots").is_dir()
+
+
+def test_learned_agents_batched_equal_one_by_one(tmp_path):
+    # Lockstep batches (3 + 1 episodes here) must give exactly the episodes that one
+    # policy call per step gives.
+    options = dict(
+        agents=["hetero:sat", "greedy"], episodes=4, overrides={**SMALL, "num_targets": 4}
+    )
+    single = _run(tmp_path / "single", batch_size=1, **options)
+    batched = _run(tmp_path / "batched", batch_size=3, workers=2, **options)
+    pd.testing.assert_frame_equal(_numbers(single), _numbers(batched), check_exact=True)
+    with pytest.raises(ValueError, match="batch_size"):
+        _run(tmp_path / "bad", batch_size=0, **options)
+
+
+def test_batched_runner_rejects_mismatched_input():
+    from sb3_satgraph.envs import SATGraphEnv
+    from sb3_satgraph.evaluation.recorder import run_episodes_batched
+
+    env = SATGraphEnv(grid_size=5)
+    with pytest.raises(ValueError, match="one seed per env"):
+        run_episodes_batched([env], lambda obs: np.zeros(1, int), [1, 2])
+    with pytest.raises(ValueError, match="distinct"):
+        run_episodes_batched([env, env], lambda obs: np.zeros(2, int), [1, 2])

@@ -49,6 +49,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, help="episodes per point and agent")
     parser.add_argument("--seed", type=int, default=1000, help="base seed (default 1000)")
     parser.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    parser.add_argument(
+        "--batch-size",
+        type=int,
+        default=50,
+        help="episodes of a learned agent played in lockstep, one policy call per step "
+        "(default 50; 1 = one by one)",
+    )
     parser.add_argument("--backend", choices=("local", "ray"), default="local")
     parser.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
     parser.add_argument(
@@ -81,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             out=args.out or f"eval_output/{args.scenario}",
             overrides=parse_overrides(args.set),
             workers=args.workers,
+            batch_size=args.batch_size,
             backend=args.backend,
             address=args.address,
             make_plots=not args.no_plots,

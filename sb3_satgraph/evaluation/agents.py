@@ -30,6 +30,10 @@ class LearnedAgent(Agent):
     def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
         return int(self.model.policy.predict_graph(obs, deterministic=self.deterministic))
 
+    def act_batch(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Actions for a batch of observations (stacked along a leading axis)."""
+        return self.model.policy.predict_graph(obs, deterministic=self.deterministic)
+
 
 def learned_model_paths(spec: str) -> list[Path]:
     """The model files behind a learned agent name, one per training seed.

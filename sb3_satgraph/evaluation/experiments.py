@@ -28,8 +28,13 @@ def quick_mode() -> bool:
     return os.environ.get("SATGRAPH_QUICK", "") not in ("", "0")
 
 
-def run_experiment(scenario: str, agents: list[str] | None = None) -> EvaluationResult:
-    """Run (or reload) ``scenario`` and copy its figures; returns the harness result."""
+def run_experiment(
+    scenario: str, agents: list[str] | None = None, workers: int | None = None
+) -> EvaluationResult:
+    """Run (or reload) ``scenario`` and copy its figures; returns the harness result.
+
+    ``workers`` local processes (default: all cores; quick mode: 1).
+    """
     get_scenario(scenario)
     if quick_mode():
         base = Path(os.environ.get("SATGRAPH_QUICK_DIR", "/tmp/satgraph-quick"))
@@ -40,7 +45,7 @@ def run_experiment(scenario: str, agents: list[str] | None = None) -> Evaluation
         episodes = (
             int(os.environ["SATGRAPH_EPISODES"]) if "SATGRAPH_EPISODES" in os.environ else None
         )
-        overrides, workers = None, None
+        overrides = None
     result = evaluate(
         scenario, agents=agents, episodes=episodes, out=out, overrides=overrides, workers=workers
     )

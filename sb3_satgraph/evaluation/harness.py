@@ -60,6 +60,7 @@ def evaluate(
     out: str | Path = "eval_output",
     overrides: dict[str, Any] | None = None,
     workers: int | None = None,
+    batch_size: int = 50,
     backend: str = "local",
     address: str | None = None,
     progress: bool = True,
@@ -85,6 +86,9 @@ def evaluate(
         Env options replacing the scenario's (``--set key=value``), e.g. ``max_steps``.
     workers : int, optional
         Local worker processes (default: all cores).
+    batch_size : int
+        Episodes of a learned agent played in lockstep with one batched policy call per
+        step (1: one by one); the results do not depend on it.
     backend : str
         ``"local"`` or ``"ray"`` (``address`` joins an existing cluster).
     """
@@ -122,7 +126,15 @@ def evaluate(
             default=str,
         )
     )
-    run_tasks(tasks, out, backend=backend, workers=workers, address=address, progress=progress)
+    run_tasks(
+        tasks,
+        out,
+        backend=backend,
+        workers=workers,
+        address=address,
+        progress=progress,
+        batch_size=batch_size,
+    )
 
     results = [
         (

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,49 +54,102 @@ def _mean_pairwise_distance(cells: np.ndarray) -> float:
     return float(dist[upper].mean())
 
 
+class _Trace:
+    """The per-step record of one episode, and the :class:`EpisodeResult` it becomes."""
+
+    def __init__(self, env: SATGraphEnv, seed: int) -> None:
+        self.env, self.seed = env, seed
+        self.search, self.track, self.found, self.target_h = [], [], [], []
+        self.rewards, self.distances = [0.0], []
+        self.record()
+
+    def record(self) -> None:
+        world = self.env.world
+        n = world.graph.num_nodes
+        self.search.append(world.search_entropy_total)
+        self.track.append(world.track_entropy_total)
+        self.found.append(world.n_discovered)
+        self.target_h.append(metrics.target_entropy_sum(world.belief_entropies, world.known, n))
+        self.distances.append(_mean_pairwise_distance(world.graph.cells[world.targets]))
+
+    def result(self) -> EpisodeResult:
+        world, env = self.env.world, self.env
+        steps = len(self.search) - 1
+        return EpisodeResult(
+            seed=self.seed,
+            num_targets=world.num_targets,
+            num_free=world.graph.num_nodes,
+            initial_search_entropy=world.initial_search_entropy,
+            search_entropy=np.array(self.search),
+            track_entropy=np.array(self.track),
+            n_discovered=np.array(self.found),
+            target_entropy=np.array(self.target_h),
+            reward=np.array(self.rewards),
+            candidates=metrics.candidate_counts(world.beliefs, world.known),
+            j_max=metrics.no_observation_entropy(
+                world.prior_beliefs,
+                world.prior_known,
+                steps,
+                env.config.n_vel,
+                world.graph.transition_t,
+            ),
+            mean_target_distance=float(np.mean(self.distances)),
+        )
+
+
 def run_episode(
     env: SATGraphEnv, agent: Agent, seed: int, max_steps: int | None = None
 ) -> EpisodeResult:
     """Play one episode from ``env.reset(seed=seed)`` and record it."""
     obs, info = env.reset(seed=seed)
     agent.reset(env, seed)
-    world = env.world
-    n = world.graph.num_nodes
+    trace = _Trace(env, seed)
     limit = env.config.max_steps if max_steps is None else max_steps
-    search, track, found, target_h, rewards, distances = [], [], [], [], [0.0], []
-
-    def record() -> None:
-        search.append(world.search_entropy_total)
-        track.append(world.track_entropy_total)
-        found.append(world.n_discovered)
-        target_h.append(metrics.target_entropy_sum(world.belief_entropies, world.known, n))
-        distances.append(_mean_pairwise_distance(world.graph.cells[world.targets]))
-
-    record()
     for _ in range(limit):
         obs, reward, terminated, truncated, info = env.step(agent.act(obs, info))
-        rewards.append(reward)
-        record()
+        trace.rewards.append(reward)
+        trace.record()
         if terminated or truncated:
             break
-    steps = len(search) - 1
-    return EpisodeResult(
-        seed=seed,
-        num_targets=world.num_targets,
-        num_free=n,
-        initial_search_entropy=world.initial_search_entropy,
-        search_entropy=np.array(search),
-        track_entropy=np.array(track),
-        n_discovered=np.array(found),
-        target_entropy=np.array(target_h),
-        reward=np.array(rewards),
-        candidates=metrics.candidate_counts(world.beliefs, world.known),
-        j_max=metrics.no_observation_entropy(
-            world.prior_beliefs,
-            world.prior_known,
-            steps,
-            env.config.n_vel,
-            world.graph.transition_t,
-        ),
-        mean_target_distance=float(np.mean(distances)),
-    )
+    return trace.result()
+
+
+def run_episodes_batched(
+    envs: list[SATGraphEnv],
+    act_batch: Callable[[dict[str, np.ndarray]], np.ndarray],
+    seeds: list[int],
+    max_steps: int | None = None,
+) -> list[EpisodeResult]:
+    """Play one episode per env in lockstep, one batched decision per step.
+
+    ``act_batch`` maps stacked observations (leading axis: the episodes still running)
+    to one action each; it must not keep state across episodes (a learned policy).
+    Each episode is the one :func:`run_episode` plays from the same seed, as long as
+    the policy's decision for a sample does not depend on the other samples of its
+    batch (true of the graph policies: every graph of a batch is decoded apart).
+    """
+    if len(envs) != len(seeds):
+        raise ValueError(f"need one seed per env, got {len(seeds)} seeds for {len(envs)} envs")
+    if len({id(env) for env in envs}) != len(envs):
+        raise ValueError("envs must be distinct objects: each plays its own episode")
+    observations = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds, strict=True)]
+    traces = [_Trace(env, seed) for env, seed in zip(envs, seeds, strict=True)]
+    running = list(range(len(envs)))
+    limits = [env.config.max_steps if max_steps is None else max_steps for env in envs]
+    step = 0
+    while running:
+        running = [i for i in running if step < limits[i]]
+        if not running:
+            break
+        batch = {k: np.stack([observations[i][k] for i in running]) for k in observations[0]}
+        actions = act_batch(batch)
+        still = []
+        for i, action in zip(running, actions, strict=True):
+            observations[i], reward, terminated, truncated, _ = envs[i].step(int(action))
+            traces[i].rewards.append(reward)
+            traces[i].record()
+            if not (terminated or truncated):
+                still.append(i)
+        running = still
+        step += 1
+    return [trace.result() for trace in traces]

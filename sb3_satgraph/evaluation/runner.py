@@ -59,23 +59,63 @@ def _freeze(options: dict[str, Any]) -> tuple:
     return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in options.items()))
 
 
-def run_task(task: EpisodeTask) -> EpisodeResult:
-    """Run one episode (in whatever process this is)."""
+def _setup(task: EpisodeTask) -> Any:
     import torch
 
-    from sb3_satgraph.envs.satgraph_env import SATGraphEnv
     from sb3_satgraph.evaluation.agents import make_agent
-    from sb3_satgraph.evaluation.recorder import run_episode
 
     # One thread: float sums, hence learned agents' actions, do not depend on how many
     # threads a worker happens to get.
     torch.set_num_threads(1)
-    if task.env_options not in _ENVS:
-        _ENVS[task.env_options] = SATGraphEnv(**dict(task.env_options))
     key = (task.agent, task.member)
     if key not in _AGENTS:
         _AGENTS[key] = make_agent(task.agent, task.member)
-    return run_episode(_ENVS[task.env_options], _AGENTS[key], task.seed)
+    return _AGENTS[key]
+
+
+def run_task(task: EpisodeTask) -> EpisodeResult:
+    """Run one episode (in whatever process this is)."""
+    from sb3_satgraph.envs.satgraph_env import SATGraphEnv
+    from sb3_satgraph.evaluation.recorder import run_episode
+
+    agent = _setup(task)
+    if task.env_options not in _ENVS:
+        _ENVS[task.env_options] = SATGraphEnv(**dict(task.env_options))
+    return run_episode(_ENVS[task.env_options], agent, task.seed)
+
+
+def run_unit(unit: tuple[EpisodeTask, ...]) -> list[EpisodeResult]:
+    """Run a unit of work: one episode, or a batch of one learned agent's episodes.
+
+    A batch (same agent, member and env options) is played in lockstep with one policy
+    call per step for all its episodes, which is several times faster than one call per
+    episode; its results equal those of :func:`run_task`.
+    """
+    if len(unit) == 1:
+        return [run_task(unit[0])]
+    from sb3_satgraph.envs.satgraph_env import SATGraphEnv
+    from sb3_satgraph.evaluation.recorder import run_episodes_batched
+
+    agent = _setup(unit[0])
+    envs = [SATGraphEnv(**dict(unit[0].env_options)) for _ in unit]
+    return run_episodes_batched(envs, agent.act_batch, [t.seed for t in unit])
+
+
+def make_units(tasks: list[EpisodeTask], batch_size: int) -> list[tuple[EpisodeTask, ...]]:
+    """Group the episodes of learned agents into batches; every other task runs alone."""
+    from sb3_satgraph.evaluation.agents import is_learned
+
+    units: list[tuple[EpisodeTask, ...]] = []
+    groups: dict[tuple, list[EpisodeTask]] = {}
+    for task in tasks:
+        if is_learned(task.agent) and batch_size > 1:
+            groups.setdefault((task.agent, task.member, task.env_options), []).append(task)
+        else:
+            units.append((task,))
+    for group in groups.values():
+        units += [tuple(group[i : i + batch_size]) for i in range(0, len(group), batch_size)]
+    # Largest first: the long batches start early and the pool drains evenly.
+    return sorted(units, key=len, reverse=True)
 
 
 def save_result(result: EpisodeResult, path: Path) -> None:
@@ -98,37 +138,45 @@ def episode_seed(base_seed: int, point: str, episode: int) -> int:
     return int.from_bytes(digest[:4], "little")
 
 
-def _run_local(tasks: list[EpisodeTask], root: Path, workers: int, progress: bool) -> None:
-    bar = tqdm(total=len(tasks), desc="episodes", unit="ep", disable=not progress)
+def _save_unit(unit: tuple[EpisodeTask, ...], results: list[EpisodeResult], root: Path) -> None:
+    for task, result in zip(unit, results, strict=True):
+        save_result(result, task.file(root))
+
+
+def _run_local(units: list[tuple], root: Path, workers: int, progress: bool) -> None:
+    total = sum(len(unit) for unit in units)
+    bar = tqdm(total=total, desc="episodes", unit="ep", disable=not progress)
     if workers <= 1:
-        for task in tasks:
-            save_result(run_task(task), task.file(root))
-            bar.update()
+        for unit in units:
+            _save_unit(unit, run_unit(unit), root)
+            bar.update(len(unit))
     else:
         # spawn: safe with torch's thread pools, whatever the parent has done.
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(run_task, t): t for t in tasks}
+            futures = {pool.submit(run_unit, unit): unit for unit in units}
             for future in as_completed(futures):
-                save_result(future.result(), futures[future].file(root))
-                bar.update()
+                _save_unit(futures[future], future.result(), root)
+                bar.update(len(futures[future]))
     bar.close()
 
 
-def _run_ray(tasks: list[EpisodeTask], root: Path, address: str | None, progress: bool) -> None:
+def _run_ray(units: list[tuple], root: Path, address: str | None, progress: bool) -> None:
     try:
         import ray
     except ImportError:
         raise ValueError("--backend ray needs Ray: pip install 'sb3-satgraph[ray]'") from None
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    remote = ray.remote(run_task)
-    pending = {remote.remote(t): t for t in tasks}
-    bar = tqdm(total=len(tasks), desc="episodes (ray)", unit="ep", disable=not progress)
+    remote = ray.remote(run_unit)
+    pending = {remote.remote(unit): unit for unit in units}
+    total = sum(len(unit) for unit in units)
+    bar = tqdm(total=total, desc="episodes (ray)", unit="ep", disable=not progress)
     while pending:
         done, _ = ray.wait(list(pending), num_returns=1)
         for ref in done:
-            save_result(ray.get(ref), pending.pop(ref).file(root))
-            bar.update()
+            unit = pending.pop(ref)
+            _save_unit(unit, ray.get(ref), root)
+            bar.update(len(unit))
     bar.close()
 
 
@@ -139,15 +187,23 @@ def run_tasks(
     workers: int | None = None,
     address: str | None = None,
     progress: bool = True,
+    batch_size: int = 50,
 ) -> list[EpisodeTask]:
-    """Run the tasks whose result file does not exist yet; return those that were run."""
+    """Run the tasks whose result file does not exist yet; return those that were run.
+
+    Learned agents' episodes run in lockstep batches of up to ``batch_size`` (1: one
+    by one), see :func:`run_unit`.
+    """
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     todo = [t for t in tasks if not t.file(root).is_file()]
     if not todo:
         return []
+    units = make_units(todo, batch_size)
     if backend == "local":
-        _run_local(todo, root, workers or os.cpu_count() or 1, progress)
-    elif backend == "ray":
-        _run_ray(todo, root, address, progress)
+        _run_local(units, root, workers or os.cpu_count() or 1, progress)
     else:
-        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+        _run_ray(units, root, address, progress)
     return todo
