@@ -71,6 +71,18 @@ def section(scenario: str, workers: int | None = None) -> str:
     return "\n".join(lines)
 
 
+def write_page(page: Path, sections: dict[str, str], marker: str) -> None:
+    head = (ROOT / "docs" / "results_intro.md").read_text()
+    body = [f"{marker} {name} -->\n{sections[name]}\n" for name in ORDER if name in sections]
+    missing = [name for name in ORDER if name not in sections]
+    if missing:
+        head += (
+            f"\n**Not run in this revision:** {', '.join(missing)} "
+            f"(`python scripts/make_results.py --only {','.join(missing)}`).\n"
+        )
+    page.write_text(head + "\n" + "\n".join(body))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--only", help="comma-separated scenarios (default: all)")
@@ -86,15 +98,8 @@ def main() -> None:
             sections[name.strip()] = body.strip("\n")
     for scenario in scenarios:
         sections[scenario] = section(scenario, args.workers)
-    head = (ROOT / "docs" / "results_intro.md").read_text()
-    body = [f"{marker} {name} -->\n{sections[name]}\n" for name in ORDER if name in sections]
-    missing = [name for name in ORDER if name not in sections]
-    if missing:
-        head += (
-            f"\n**Not run in this revision:** {', '.join(missing)} "
-            f"(`python scripts/make_results.py --only {','.join(missing)}`).\n"
-        )
-    page.write_text(head + "\n" + "\n".join(body))
+        # After every experiment, so that a long run stopped midway keeps what it did.
+        write_page(page, sections, marker)
     print(f"wrote {page}")
 
 
