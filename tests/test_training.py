@@ -143,3 +143,19 @@ def test_shipped_model_acts_on_its_env(name):
     obs, _ = big.reset(seed=1)
     assert obs["action_mask"][int(model.policy.predict_graph(obs))] == 1
     assert np.isfinite(meta["timesteps"])
+
+
+def test_extra_training_seeds_match_their_base_model():
+    # A `-seed<k>` model is another training seed of its base: same budget, config and
+    # reward weights, another seed. Otherwise the std across seeds would mix set-ups.
+    models = available_models()
+    members = [name for name in models if "-seed" in name]
+    assert members, "no extra training seeds ship"
+    for name in members:
+        base, _, seed = name.rpartition("-seed")
+        meta, ref = models[name], models[base]
+        assert meta["seed"] == int(seed) != ref["seed"]
+        for key in ("env_id", "timesteps", "overrides", "config"):
+            assert meta[key] == ref[key], (name, key)
+        for key in ("w_search", "w_track"):
+            assert meta.get(key, 1.0) == ref.get(key, 1.0), (name, key)
