@@ -3,6 +3,7 @@
     make results                       # 50 episodes per point (hours on 2 cores)
     SATGRAPH_EPISODES=10 make results  # fewer episodes, same page
     python scripts/make_results.py --only heldout-sat,heldout-search,heldout-track
+    python scripts/make_results.py --from-saved      # rebuild the page only
 
 Results land in results/<scenario>/ (resumable: episodes already there are kept), the
 figures in docs/figures/<scenario>/. Every number on the page comes from those files.
@@ -18,6 +19,7 @@ import pandas as pd
 
 from sb3_satgraph.evaluation.experiments import run_experiment
 from sb3_satgraph.evaluation.report import markdown
+from sb3_satgraph.evaluation.scenarios import get_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,9 +52,28 @@ THESIS = {
 ORDER = list(THESIS)
 
 
-def section(scenario: str, workers: int | None = None) -> str:
-    result = run_experiment(scenario, workers=workers)
-    run = json.loads((result.out / "run.json").read_text())
+def saved_run(scenario: str) -> tuple[Path, list[Path]]:
+    """The results folder and figures of the last full run of ``scenario`` on disk."""
+    out = ROOT / "results" / scenario
+    if not (out / "summary.csv").is_file():
+        raise ValueError(f"{scenario}: no saved results in {out}; run it without --from-saved")
+    run = json.loads((out / "run.json").read_text())
+    expected = set(get_scenario(scenario).agents) - set(run.get("skipped_agents", []))
+    if not expected <= set(run["agents"]):
+        raise ValueError(
+            f"{scenario}: the saved run has agents {run['agents']}, not all of the "
+            f"scenario's {sorted(expected)}; run it without --from-saved"
+        )
+    return out, sorted((ROOT / "docs" / "figures" / scenario).glob("*.png"))
+
+
+def section(scenario: str, workers: int | None = None, from_saved: bool = False) -> str:
+    if from_saved:
+        out, figures = saved_run(scenario)
+    else:
+        result = run_experiment(scenario, workers=workers)
+        out, figures = result.out, result.figures
+    run = json.loads((out / "run.json").read_text())
     lines = [
         f"## {scenario}",
         "",
@@ -64,8 +85,8 @@ def section(scenario: str, workers: int | None = None) -> str:
     ]
     if run.get("skipped_agents"):
         lines += [f"Not shipped, so not run: {', '.join(run['skipped_agents'])}.", ""]
-    lines.append(markdown(pd.read_csv(result.out / "summary.csv")))
-    for path in result.figures:
+    lines.append(markdown(pd.read_csv(out / "summary.csv")))
+    for path in figures:
         lines.append(f"![{path.stem}](figures/{scenario}/{path.name})")
     lines.append("")
     return "\n".join(lines)
@@ -87,6 +108,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--only", help="comma-separated scenarios (default: all)")
     parser.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    parser.add_argument(
+        "--from-saved",
+        action="store_true",
+        help="only rebuild the page from results/ and docs/figures/ (no episode is run)",
+    )
     args = parser.parse_args()
     scenarios = args.only.split(",") if args.only else ORDER
     page = ROOT / "docs" / "results.md"
@@ -97,7 +123,7 @@ def main() -> None:
             name, _, body = chunk.partition("-->")
             sections[name.strip()] = body.strip("\n")
     for scenario in scenarios:
-        sections[scenario] = section(scenario, args.workers)
+        sections[scenario] = section(scenario, args.workers, args.from_saved)
         # After every experiment, so that a long run stopped midway keeps what it did.
         write_page(page, sections, marker)
     print(f"wrote {page}")
