@@ -39,6 +39,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_env.py
 	$(BIN)/python benchmarks/bench_policy.py
 	$(BIN)/python benchmarks/bench_baselines.py
+	$(BIN)/python benchmarks/bench_eval.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check sb3_satgraph tests benchmarks scripts
