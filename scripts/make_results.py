@@ -78,7 +78,7 @@ def section(scenario: str, workers: int | None = None, from_saved: bool = False)
         f"## {scenario}",
         "",
         f"*{run['description']}.* {run['episodes']} episodes per "
-        f"agent and point, base seed {run['seed']}.",
+        f"agent and point (a learned agent: per training seed), base seed {run['seed']}.",
         "",
         f"**Thesis:** {THESIS[scenario]}",
         "",
