@@ -1,0 +1,42 @@
+"""The shipped results page: complete, at the issue's 50 episodes, and rebuilt from disk."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("make_results", ROOT / "scripts" / "make_results.py")
+make_results = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(make_results)
+
+
+@pytest.mark.parametrize("scenario", make_results.ORDER)
+def test_saved_results_have_50_episodes_and_every_seed(scenario):
+    out, figures = make_results.saved_run(scenario)
+    run = json.loads((out / "run.json").read_text())
+    assert run["episodes"] == 50
+    summary = pd.read_csv(out / "summary.csv")
+    learned = summary[summary.agent.str.contains(":")]
+    assert len(learned) and (learned.seeds >= 2).all()
+    assert (learned.episodes == 50 * learned.seeds).all()
+    assert figures
+    # The committed page shows exactly these tables.
+    page = (ROOT / "docs" / "results.md").read_text()
+    assert make_results.section(scenario, from_saved=True) in page
+
+
+def test_saved_run_refuses_a_partial_run(tmp_path, monkeypatch):
+    out = tmp_path / "results" / "sat-21"
+    out.mkdir(parents=True)
+    (out / "summary.csv").write_text("point,agent\n")
+    (out / "run.json").write_text(json.dumps({"agents": ["random", "nbv1"]}))
+    monkeypatch.setattr(make_results, "ROOT", tmp_path)
+    with pytest.raises(ValueError, match="not all of the scenario's"):
+        make_results.saved_run("sat-21")
+    with pytest.raises(ValueError, match="no saved results"):
+        make_results.saved_run("sat-15")
