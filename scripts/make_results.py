@@ -1,6 +1,6 @@
 """Regenerate docs/results.md: run every thesis experiment and put it beside the thesis.
 
-    make results                       # 50 episodes per point (~1.2 h on 2 cores)
+    make results                       # 50 episodes per point (about 2.3 core-hours)
     SATGRAPH_EPISODES=10 make results  # fewer episodes, same page
     python scripts/make_results.py --only heldout-sat,heldout-search,heldout-track
     python scripts/make_results.py --from-saved      # rebuild the page only
