@@ -18,7 +18,8 @@ from pathlib import Path
 import pandas as pd
 
 from sb3_satgraph.evaluation.experiments import run_experiment
-from sb3_satgraph.evaluation.report import markdown
+from sb3_satgraph.evaluation.harness import reference_agent
+from sb3_satgraph.evaluation.report import markdown, paired_table
 from sb3_satgraph.evaluation.scenarios import get_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -85,7 +86,11 @@ def section(scenario: str, workers: int | None = None, from_saved: bool = False)
     ]
     if run.get("skipped_agents"):
         lines += [f"Not shipped, so not run: {', '.join(run['skipped_agents'])}.", ""]
-    lines.append(markdown(pd.read_csv(out / "summary.csv")))
+    # Recomputed from the episodes (seeded, so the page is reproducible), so that runs
+    # saved before the harness wrote paired.csv get the paired tables too.
+    reference = reference_agent(run["agents"])
+    paired = paired_table(pd.read_csv(out / "episodes.csv"), reference) if reference else None
+    lines.append(markdown(pd.read_csv(out / "summary.csv"), paired))
     for path in figures:
         lines.append(f"![{path.stem}](figures/{scenario}/{path.name})")
     lines.append("")

@@ -69,6 +69,12 @@ def main(argv: list[str] | None = None) -> int:
         help="override an env option of the scenario (repeatable)",
     )
     parser.add_argument("--no-plots", action="store_true")
+    parser.add_argument(
+        "--compare-to",
+        metavar="AGENT",
+        help="reference of the paired per-episode comparison with every other agent "
+        "(default: the first learned agent)",
+    )
     args = parser.parse_args(argv)
     if args.list:
         width = max(map(len, SCENARIOS))
@@ -92,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             backend=args.backend,
             address=args.address,
             make_plots=not args.no_plots,
+            compare_to=args.compare_to,
         )
     except ValueError as error:
         print(f"satgraph-eval: error: {error}", file=sys.stderr)
@@ -101,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     print((result.out / "summary.md").read_text())
     print(
         f"wrote {result.out}/: steps.csv.gz, episodes.csv, summary.csv, summary.md"
+        + (", paired.csv" if result.paired is not None else "")
         + (f", {len(result.plots)} plots in plots/" if result.plots else "")
     )
     return 0

@@ -32,6 +32,8 @@ class EvaluationResult:
     summary: pd.DataFrame
     plots: list[Path]
     skipped_agents: list[str]
+    #: :func:`~sb3_satgraph.evaluation.report.paired_table` (None: no reference agent).
+    paired: pd.DataFrame | None = None
 
 
 def resolve_agents(agents: list[str] | None, scenario: Scenario) -> tuple[list[str], list[str]]:
@@ -52,6 +54,16 @@ def resolve_agents(agents: list[str] | None, scenario: Scenario) -> tuple[list[s
     return list(agents), []
 
 
+def reference_agent(agents: list[str], compare_to: str | None = None) -> str | None:
+    """The agent of the paired comparison: ``compare_to``, by default the first learned
+    agent (None when there is none)."""
+    if compare_to is None:
+        return next((spec for spec in agents if is_learned(spec)), None)
+    if compare_to not in agents:
+        raise ValueError(f"compare_to {compare_to!r} is not among the agents: {', '.join(agents)}")
+    return compare_to
+
+
 def evaluate(
     scenario: str | Scenario,
     agents: list[str] | None = None,
@@ -65,6 +77,7 @@ def evaluate(
     address: str | None = None,
     progress: bool = True,
     make_plots: bool = True,
+    compare_to: str | None = None,
 ) -> EvaluationResult:
     """Run every agent on the same episodes of a scenario and report.
 
@@ -91,9 +104,14 @@ def evaluate(
         step (1: one by one); the results do not depend on it.
     backend : str
         ``"local"`` or ``"ray"`` (``address`` joins an existing cluster).
+    compare_to : str, optional
+        Reference of the paired per-episode comparison (``paired.csv``, ``paired_*``
+        columns of ``summary.csv``, a table per point in ``summary.md``); default: the
+        first learned agent, none when there is no learned agent.
     """
     scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
     agents, skipped = resolve_agents(agents, scenario)
+    reference = reference_agent(agents, compare_to)
     episodes = scenario.episodes if episodes is None else int(episodes)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -121,6 +139,7 @@ def evaluate(
                 "overrides": overrides or {},
                 "points": [label for label, _ in points],
                 "skipped_agents": skipped,
+                "compare_to": reference,
             },
             indent=2,
             default=str,
@@ -146,6 +165,13 @@ def evaluate(
     steps = report.step_table(results)
     table = report.episode_table(results)
     summary = report.summary_table(table)
+    paired = None
+    if reference is None:
+        (out / "paired.csv").unlink(missing_ok=True)  # not an earlier run's in a reused folder
+    else:
+        paired = report.paired_table(table, reference)
+        paired.to_csv(out / "paired.csv", index=False)
+        summary = report.add_paired(summary, paired)
     steps.to_csv(out / "steps.csv.gz", index=False)
     table.to_csv(out / "episodes.csv", index=False)
     summary.to_csv(out / "summary.csv", index=False)
@@ -153,9 +179,9 @@ def evaluate(
         f"# {scenario.name}\n\n{scenario.description}. {episodes} episodes per agent and "
         f"point, base seed {seed}.\n\n"
     )
-    (out / "summary.md").write_text(header + report.markdown(summary))
+    (out / "summary.md").write_text(header + report.markdown(summary, paired))
     paths = []
     if make_plots:
         for kind in scenario.plots:
             paths += report.plots(kind, steps, table, out / "plots", scenario.name)
-    return EvaluationResult(out, steps, table, summary, paths, skipped)
+    return EvaluationResult(out, steps, table, summary, paths, skipped, paired)

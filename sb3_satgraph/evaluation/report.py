@@ -85,8 +85,142 @@ def summary_table(episodes: pd.DataFrame) -> pd.DataFrame:
     return out.reset_index()
 
 
-def markdown(summary: pd.DataFrame) -> str:
-    """``mean / std`` per metric, one table per point."""
+#: Columns of :func:`paired_table`.
+PAIRED_COLUMNS = ["point", "reference", "agent", "metric", "n", "diff", "low", "high", "verdict"]
+
+
+def bootstrap_interval(
+    diffs: np.ndarray, n_boot: int = 10_000, seed: int = 0
+) -> tuple[float, float]:
+    """95 % percentile bootstrap interval of the mean of ``diffs``.
+
+    Parameters
+    ----------
+    diffs : numpy.ndarray
+        One value per episode (at least one).
+    n_boot : int
+        Resamples of the episodes, with replacement.
+    seed : int
+        Seed of the generator: the same input gives the same interval.
+
+    Returns
+    -------
+    low, high : float
+        The 2.5 and 97.5 percentiles of the resampled means.
+    """
+    rng = np.random.default_rng(seed)
+    # One row of episode indices per resample: every resampled mean in one vectorised step.
+    index = rng.integers(0, len(diffs), size=(n_boot, len(diffs)))
+    low, high = np.percentile(diffs[index].mean(axis=1), [2.5, 97.5])
+    return float(low), float(high)
+
+
+def paired_table(
+    episodes: pd.DataFrame,
+    reference: str,
+    metric: str | None = None,
+    n_boot: int = 10_000,
+    seed: int = 0,
+) -> pd.DataFrame:
+    """Per-episode differences between ``reference`` and every other agent, per point.
+
+    All agents meet the same episodes (episode ``i`` of a point has one seed for every
+    agent), so agents are compared episode by episode: the between-episode spread, which
+    is much larger than most differences between agents, cancels out.
+
+    Parameters
+    ----------
+    episodes : pandas.DataFrame
+        :func:`episode_table`: columns ``point``, ``agent``, ``episode`` (and ``seed``,
+        when there, must match too), ``member`` and the metric.
+    reference : str
+        The agent the others are compared with.
+    metric : str, optional
+        Column to compare (higher is better). Default: ``jbar``, or, at points where it
+        is all NaN (pure search, no targets), ``entropy_decrease`` (end).
+    n_boot : int
+        Bootstrap resamples of the episodes.
+    seed : int
+        Seed of the bootstrap (reproducible intervals).
+
+    Returns
+    -------
+    pandas.DataFrame
+        :data:`PAIRED_COLUMNS`: one row per point and other agent. ``diff`` is the mean
+        over episodes of reference minus agent (an agent with several training-seed
+        members counts as the mean of its members on that episode); ``low`` / ``high``
+        its 95 % percentile bootstrap interval (NaN below two paired episodes); ``n``
+        the paired episodes; ``verdict`` says how the reference does: ``better`` or
+        ``worse`` where the interval excludes 0, else ``no clear difference``.
+    """
+    if reference not in set(episodes["agent"]):
+        raise ValueError(
+            f"reference {reference!r} is not among the agents: "
+            f"{', '.join(episodes['agent'].unique())}"
+        )
+    keys = [c for c in ("episode", "seed") if c in episodes]
+    rows = []
+    for point, group in episodes.groupby("point", sort=False):
+        if reference not in set(group["agent"]):
+            continue
+        name = metric or (
+            "jbar" if "jbar" in group and group["jbar"].notna().any() else "entropy_decrease"
+        )
+        # Rows: episodes (sorted, so the bootstrap sees a fixed order); columns: agents,
+        # each the mean of its members on that episode.
+        values = group.groupby([*keys, "agent"])[name].mean().unstack("agent")
+        for agent in group["agent"].unique():
+            if agent == reference:
+                continue
+            diffs = (values[reference] - values[agent]).dropna().to_numpy()
+            n = len(diffs)
+            low = high = np.nan
+            verdict = "-"  # one episode has no spread to resample
+            if n >= 2:
+                # A fresh generator per comparison: its interval does not depend on
+                # which other agents or points are in the table.
+                low, high = bootstrap_interval(diffs, n_boot, seed)
+                verdict = "better" if low > 0 else "worse" if high < 0 else "no clear difference"
+            mean = diffs.mean() if n else np.nan
+            rows.append([point, reference, agent, name, n, mean, low, high, verdict])
+    return pd.DataFrame(rows, columns=PAIRED_COLUMNS)
+
+
+def add_paired(summary: pd.DataFrame, paired: pd.DataFrame) -> pd.DataFrame:
+    """``summary`` with ``paired_*`` columns: each agent against the reference (NaN on
+    the reference's own rows)."""
+    columns = {c: f"paired_{c}" for c in PAIRED_COLUMNS[1:] if c != "agent"}
+    extra = paired.rename(columns=columns)[["point", "agent", *columns.values()]]
+    return summary.merge(extra, on=["point", "agent"], how="left")
+
+
+def _signed(value: float) -> str:
+    return f"{value:+.3f}"
+
+
+def paired_markdown(paired: pd.DataFrame) -> str:
+    """One "Paired against <reference>" table (a point's rows of :func:`paired_table`)."""
+    if paired.empty:
+        return ""
+    reference, name = paired["reference"].iloc[0], paired["metric"].iloc[0]
+    lines = [
+        f"Paired against {reference}: {SUMMARY_METRICS.get(name, name)} of {reference} "
+        "minus the agent's, per episode; mean [95 % bootstrap interval].",
+        "",
+        f"| agent | difference | {reference} is | episodes |",
+        "|---|---|---|---|",
+    ]
+    for _, row in paired.iterrows():
+        cell = "-" if pd.isna(row["diff"]) else _signed(row["diff"])
+        if not pd.isna(row["low"]):
+            cell += f" [{_signed(row['low'])}, {_signed(row['high'])}]"
+        lines.append(f"| {row['agent']} | {cell} | {row['verdict']} | {row['n']} |")
+    return "\n".join(lines) + "\n"
+
+
+def markdown(summary: pd.DataFrame, paired: pd.DataFrame | None = None) -> str:
+    """``mean / std`` per metric, one table per point, each followed by its rows of
+    ``paired`` (:func:`paired_table`) when given."""
     lines = []
     cols = [c for c in SUMMARY_METRICS if f"{c}_mean" in summary]
     for point, group in summary.groupby("point", sort=False):
@@ -109,6 +243,8 @@ def markdown(summary: pd.DataFrame) -> str:
                 cells.append(cell)
             lines.append(f"| {row['agent']} | " + " | ".join(cells) + f" | {row['episodes']} |")
         lines.append("")
+        if paired is not None and (paired["point"] == point).any():
+            lines.append(paired_markdown(paired[paired["point"] == point]))
     return "\n".join(lines)
 
 
