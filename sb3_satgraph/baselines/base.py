@@ -22,6 +22,12 @@ class Agent(ABC):
     #: Short name used in tables and plots.
     name: str = "agent"
 
+    @property
+    def env_options(self) -> dict[str, Any]:
+        """Env options this agent needs on top of a scenario's (a learned model's
+        ``observation_channels``); the harness builds its envs with them."""
+        return {}
+
     def reset(self, env: SATGraphEnv, seed: int | None = None) -> None:
         """Start an episode in ``env`` (already reset); ``seed`` drives tie-breaking."""
         self.env = env

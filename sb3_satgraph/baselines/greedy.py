@@ -7,25 +7,14 @@ from typing import Any
 import numpy as np
 
 from sb3_satgraph.baselines.base import Agent
-from sb3_satgraph.world import model
 
 
 def viewpoint_gains(world, w_search: float = 1.0, w_track: float = 1.0) -> np.ndarray:
     """``(N,)`` expected entropy one sensing from each node would remove, now.
 
-    Search: the search entropy in that node's view. Tracking: each discovered target's
-    expected information gain, :func:`~sb3_satgraph.world.model.expected_entropy_after_sensing`.
+    See :meth:`~sb3_satgraph.world.world.SearchTrackWorld.viewpoint_gains`.
     """
-    fov = world.fov_matrix
-    gain = np.zeros(world.graph.num_nodes)
-    if world.config.task != "track" and w_search:
-        gain += w_search * (fov.astype(np.float64) @ world.search_entropy)
-    known = np.flatnonzero(world.known)
-    if world.config.task != "search" and w_track and len(known):
-        beliefs = world.beliefs[known]
-        after = model.expected_entropy_after_sensing(beliefs, fov, world.config.p_detect)
-        gain += w_track * (world.belief_entropies[known][None, :] - after).sum(axis=1)
-    return gain
+    return world.viewpoint_gains(w_search, w_track)
 
 
 class GreedyAgent(Agent):

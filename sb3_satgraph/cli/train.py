@@ -2,7 +2,9 @@
 
 Every rl-zoo option works (``--algo``, ``--env``, ``-n``, ``--seed``, ``--eval-freq``,
 ``--save-freq``, ``-i``, ``-tb``, ``--env-kwargs``, ``--progress``, ``-optimize``,
-``--storage``, ...); ``--conf-file`` defaults to the package's ``zoo_configs/<algo>.yml``.
+``--storage``, ...); ``--conf-file`` defaults to the package's ``zoo_configs/<algo>.yml``
+and also takes the name of a packaged config (``--conf-file ppo_finetune``: the recipe
+for fine-tuning a model from ``satgraph-imitate`` with ``-i``).
 One option of ours:
 
 ``--resume RUN_FOLDER``
@@ -14,6 +16,7 @@ One option of ours:
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import yaml
 
@@ -22,6 +25,7 @@ from sb3_satgraph.training.zoo import (
     default_config,
     latest_checkpoint,
     register_with_zoo,
+    resolve_config,
 )
 
 
@@ -57,6 +61,10 @@ def build_zoo_argv(argv: list[str]) -> list[str]:
     if conf is None:
         conf = str(default_config(algo))
         argv += ["--conf-file", conf]
+    elif not Path(conf).is_file():
+        # A packaged config by name (e.g. `--conf-file ppo_finetune`).
+        conf = str(resolve_config(conf))
+        argv = _drop_option(argv, "--conf-file", "-conf", "--conf") + ["--conf-file", conf]
     if resume is not None:
         checkpoint, done = latest_checkpoint(resume)
         total = _option(argv, "-n", "--n-timesteps")

@@ -16,6 +16,18 @@ from sb3_satgraph.world.world import SearchTrackWorld
 NODE_FEATURES = ("is_robot", "search_entropy", "target_xi", "is_abstract", "dx", "dy")
 NUM_NODE_FEATURES = len(NODE_FEATURES)
 IS_ROBOT, SEARCH_ENTROPY, TARGET_XI, IS_ABSTRACT, DX, DY = range(NUM_NODE_FEATURES)
+
+#: Optional extra node columns (MODEL.md 7), appended after the thesis's six in the order
+#: asked for. None is on by default: the thesis observation stays the env's default.
+#:
+#: ``belief_mass``  sum_j p_jk over discovered targets: where the tracked mass is, which
+#:                  ``target_xi`` (support only) does not say.
+#: ``view_gain``    the expected entropy (bits, reward-weighted) one sensing from the node
+#:                  would remove now: what the greedy planner and NBV read.
+#: ``reach_gain``   max over nodes g of view_gain_g / (1 + hops(k, g)): the best gain per
+#:                  step of travel reachable from the node. The greedy planner's move is the
+#:                  neighbour with the largest value, so a 3-hop network sees a global goal.
+EXTRA_CHANNELS = ("belief_mass", "view_gain", "reach_gain")
 OBSERVATION_KEYS = (
     "x",
     "node_mask",
@@ -31,6 +43,30 @@ OBSERVATION_KEYS = (
 #: features could exceed them (10^4 position scales, 10^4 bits of belief entropy).
 MAX_ABS_OFFSET = 1.0e4
 MAX_TARGET_XI = 1.0e4
+#: Upper bound of every extra channel (bits or target counts); checked by the env.
+MAX_CHANNEL_VALUE = 1.0e4
+
+
+def parse_channels(value) -> tuple[str, ...]:
+    """Validate ``observation_channels``: names of :data:`EXTRA_CHANNELS`, no repeats.
+
+    Accepts a sequence of names or one comma-separated string; ``None`` or ``""`` is none.
+    """
+    if value is None or value == "":
+        return ()
+    names = value.split(",") if isinstance(value, str) else value
+    try:
+        names = tuple(str(name).strip() for name in names)
+    except TypeError:
+        raise ValueError(
+            f"observation_channels must be a list of names from {EXTRA_CHANNELS}, got {value!r}"
+        ) from None
+    unknown = [name for name in names if name not in EXTRA_CHANNELS]
+    if unknown or len(set(names)) != len(names):
+        raise ValueError(
+            f"observation_channels must be distinct names from {EXTRA_CHANNELS}, got {value!r}"
+        )
+    return names
 
 
 def default_max_nodes(grid_size: int) -> int:
@@ -43,15 +79,19 @@ def default_max_edges(grid_size: int) -> int:
     return 4 * grid_size * (grid_size - 1)
 
 
-def observation_space(max_nodes: int, max_edges: int) -> spaces.Dict:
-    """The observation space for a given padding.
+def observation_space(
+    max_nodes: int, max_edges: int, channels: tuple[str, ...] = ()
+) -> spaces.Dict:
+    """The observation space for a given padding and set of extra channels.
 
     Its bounds do not depend on the map, so two environments with the same padding have
     equal spaces and a model trained on one loads on the other.
     """
     off, xi = MAX_ABS_OFFSET, MAX_TARGET_XI
-    x_low = np.tile(np.array([0, 0, 0, 0, -off, -off], dtype=np.float32), (max_nodes, 1))
-    x_high = np.tile(np.array([1, 1, xi, 1, off, off], dtype=np.float32), (max_nodes, 1))
+    extra = [0.0] * len(channels)
+    x_low = np.tile(np.array([0, 0, 0, 0, -off, -off, *extra], dtype=np.float32), (max_nodes, 1))
+    high = [1, 1, xi, 1, off, off, *([MAX_CHANNEL_VALUE] * len(channels))]
+    x_high = np.tile(np.array(high, dtype=np.float32), (max_nodes, 1))
     last = float(max_nodes - 1)
     f32 = np.float32
     return spaces.Dict(
@@ -80,12 +120,22 @@ class ObservationBuilder:
         The padding; :meth:`attach` raises if a map needs more.
     position_scale : float
         Metres that ``dx``, ``dy`` are divided by.
+    channels : tuple of str
+        Extra columns of :data:`EXTRA_CHANNELS`, in this order after the thesis's six.
     """
 
-    def __init__(self, max_nodes: int, max_edges: int, position_scale: float) -> None:
+    def __init__(
+        self,
+        max_nodes: int,
+        max_edges: int,
+        position_scale: float,
+        channels: tuple[str, ...] = (),
+    ) -> None:
         self.max_nodes = max_nodes
         self.max_edges = max_edges
         self.position_scale = position_scale
+        self.channels = parse_channels(channels)
+        self.num_features = NUM_NODE_FEATURES + len(self.channels)
         self._graph = None
 
     def attach(self, world: SearchTrackWorld) -> None:
@@ -106,7 +156,7 @@ class ObservationBuilder:
         self._graph = graph
         self._n = n
         self._positions = (graph.positions / self.position_scale).astype(np.float32)
-        self._template_x = np.zeros((self.max_nodes, NUM_NODE_FEATURES), dtype=np.float32)
+        self._template_x = np.zeros((self.max_nodes, self.num_features), dtype=np.float32)
         self._template_x[n, IS_ABSTRACT] = 1.0
         self._node_mask = np.zeros(self.max_nodes, dtype=np.float32)
         self._node_mask[: n + 1] = 1.0
@@ -115,6 +165,9 @@ class ObservationBuilder:
         self._edge_mask = np.zeros(self.max_edges, dtype=np.float32)
         self._edge_mask[:e] = 1.0
         self._neighbors = graph.neighbors.astype(np.float32)
+        if "reach_gain" in self.channels:
+            # Per map, not per step: the discount of a gain g hops away.
+            self._reach_discount = 1.0 / (1.0 + graph.hop_distances.astype(np.float64))
 
     def build(self, world: SearchTrackWorld) -> dict[str, np.ndarray]:
         """A fresh observation dict (no array is shared with an earlier one)."""
@@ -123,7 +176,9 @@ class ObservationBuilder:
         x[robot, IS_ROBOT] = 1.0
         x[:n, SEARCH_ENTROPY] = world.search_entropy
         x[:n, TARGET_XI] = world.target_xi()
-        x[:n, DX:] = self._positions - self._positions[robot]
+        x[:n, DX : DY + 1] = self._positions - self._positions[robot]
+        if self.channels:
+            self._fill_channels(world, x[:n])
         neighbors = self._neighbors[robot].copy()
         return {
             "x": x,
@@ -134,6 +189,20 @@ class ObservationBuilder:
             "neighbors": neighbors,
             "action_mask": (neighbors >= 0).astype(np.float32),
         }
+
+    def _fill_channels(self, world: SearchTrackWorld, x: np.ndarray) -> None:
+        cfg = world.config
+        gains = None
+        for column, name in enumerate(self.channels, start=NUM_NODE_FEATURES):
+            if name == "belief_mass":
+                x[:, column] = world.beliefs.sum(axis=0)  # undiscovered rows are 0
+                continue
+            if gains is None:
+                gains = world.viewpoint_gains(cfg.w_search, cfg.w_track)
+            if name == "view_gain":
+                x[:, column] = gains
+            else:
+                x[:, column] = (self._reach_discount * gains[None, :]).max(axis=1)
 
 
 def repad_observation(
@@ -160,7 +229,7 @@ def repad_observation(
         raise ValueError(f"max_edges={max_edges} is too small for a graph of {num_edges} edges")
     new_index = np.full(len(node_mask), -1, dtype=np.int64)
     new_index[node_mask] = np.arange(num_nodes)
-    x = np.zeros((max_nodes, NUM_NODE_FEATURES), dtype=np.float32)
+    x = np.zeros((max_nodes, np.shape(observation["x"])[-1]), dtype=np.float32)
     x[:num_nodes] = observation["x"][node_mask]
     nodes = np.zeros(max_nodes, dtype=np.float32)
     nodes[:num_nodes] = 1.0

@@ -9,11 +9,13 @@ import numpy as np
 
 from sb3_satgraph.envs.observation import (
     MAX_ABS_OFFSET,
+    MAX_CHANNEL_VALUE,
     MAX_TARGET_XI,
     ObservationBuilder,
     default_max_edges,
     default_max_nodes,
     observation_space,
+    parse_channels,
 )
 from sb3_satgraph.world.config import WorldConfig, _integer
 from sb3_satgraph.world.world import SearchTrackWorld
@@ -38,6 +40,10 @@ class SATGraphEnv(gym.Env):
         ``"rgb_array"`` or ``"human"`` (a matplotlib window).
     render_cell_pixels : int
         Pixels per lattice cell in rendered frames.
+    observation_channels : sequence of str
+        Extra node-feature columns after the thesis's six, from
+        :data:`~sb3_satgraph.envs.observation.EXTRA_CHANNELS` (``belief_mass``,
+        ``view_gain``, ``reach_gain``); none by default (the thesis observation).
     **world_options
         Forwarded to :class:`~sb3_satgraph.world.WorldConfig`.
 
@@ -60,6 +66,7 @@ class SATGraphEnv(gym.Env):
         max_edges: int | None = None,
         render_mode: str | None = None,
         render_cell_pixels: int = 24,
+        observation_channels: Any = (),
         **world_options: Any,
     ) -> None:
         unknown = set(world_options) - set(WorldConfig.__dataclass_fields__) - {"user_map"}
@@ -67,7 +74,7 @@ class SATGraphEnv(gym.Env):
             allowed = sorted(set(WorldConfig.__dataclass_fields__) - {"user_map"})
             raise ValueError(
                 f"unknown option(s) {sorted(unknown)}; allowed: {allowed} and max_nodes, "
-                "max_edges, render_mode, render_cell_pixels"
+                "max_edges, render_mode, render_cell_pixels, observation_channels"
             )
         self.config = WorldConfig(**world_options)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -108,11 +115,24 @@ class SATGraphEnv(gym.Env):
                 f"num_targets up to {self.config.max_targets} on {need_nodes} nodes could "
                 f"exceed the target_xi bound of {MAX_TARGET_XI:g} bits"
             )
+        self.observation_channels = parse_channels(observation_channels)
+        cfg = self.config
+        largest_gain = abs(cfg.w_search) * need_nodes + abs(cfg.w_track) * cfg.max_targets * (
+            np.log2(max(need_nodes, 2))
+        )
+        if self.observation_channels and max(largest_gain, cfg.max_targets) > MAX_CHANNEL_VALUE:
+            raise ValueError(
+                f"observation_channels: with w_search={cfg.w_search}, w_track={cfg.w_track} "
+                f"and up to {cfg.max_targets} targets on {need_nodes} nodes a channel could "
+                f"exceed its bound of {MAX_CHANNEL_VALUE:g}"
+            )
         self.world = SearchTrackWorld(self.config)
         self._builder = ObservationBuilder(
-            self.max_nodes, self.max_edges, self.config.position_scale
+            self.max_nodes, self.max_edges, self.config.position_scale, self.observation_channels
         )
-        self.observation_space = observation_space(self.max_nodes, self.max_edges)
+        self.observation_space = observation_space(
+            self.max_nodes, self.max_edges, self.observation_channels
+        )
         self.action_space = gym.spaces.Discrete(4)
         self._cell_pixels = _integer("render_cell_pixels", render_cell_pixels)
         if self._cell_pixels < 4:

@@ -27,6 +27,11 @@ class LearnedAgent(Agent):
     def __init__(self, model: Any, name: str, deterministic: bool = True) -> None:
         self.model, self.name, self.deterministic = model, name, deterministic
 
+    @property
+    def env_options(self) -> dict[str, Any]:
+        channels = getattr(self.model.policy.features_extractor, "observation_channels", ())
+        return {"observation_channels": channels} if channels else {}
+
     def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
         return int(self.model.policy.predict_graph(obs, deterministic=self.deterministic))
 

@@ -24,7 +24,8 @@ def record_gif(
     Frames show the map, the search-entropy heat map, the belief mass, the field of view,
     the robot's trail and the true targets (see :mod:`sb3_satgraph.envs.rendering`).
     """
-    env = SATGraphEnv(**env_options, render_mode="rgb_array", render_cell_pixels=cell_pixels)
+    options = {**env_options, **agent.env_options}
+    env = SATGraphEnv(**options, render_mode="rgb_array", render_cell_pixels=cell_pixels)
     obs, info = env.reset(seed=seed)
     agent.reset(env, seed)
     frames = [env.render()]

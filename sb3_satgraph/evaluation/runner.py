@@ -56,7 +56,9 @@ _AGENTS: dict[tuple, Any] = {}
 
 
 def _freeze(options: dict[str, Any]) -> tuple:
-    return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in options.items()))
+    return tuple(
+        sorted((k, tuple(v) if isinstance(v, (list, tuple)) else v) for k, v in options.items())
+    )
 
 
 def _setup(task: EpisodeTask) -> Any:
@@ -79,9 +81,10 @@ def run_task(task: EpisodeTask) -> EpisodeResult:
     from sb3_satgraph.evaluation.recorder import run_episode
 
     agent = _setup(task)
-    if task.env_options not in _ENVS:
-        _ENVS[task.env_options] = SATGraphEnv(**dict(task.env_options))
-    return run_episode(_ENVS[task.env_options], agent, task.seed)
+    options = _freeze({**dict(task.env_options), **agent.env_options})
+    if options not in _ENVS:
+        _ENVS[options] = SATGraphEnv(**dict(options))
+    return run_episode(_ENVS[options], agent, task.seed)
 
 
 def run_unit(unit: tuple[EpisodeTask, ...]) -> list[EpisodeResult]:
@@ -97,7 +100,8 @@ def run_unit(unit: tuple[EpisodeTask, ...]) -> list[EpisodeResult]:
     from sb3_satgraph.evaluation.recorder import run_episodes_batched
 
     agent = _setup(unit[0])
-    envs = [SATGraphEnv(**dict(unit[0].env_options)) for _ in unit]
+    options = {**dict(unit[0].env_options), **agent.env_options}
+    envs = [SATGraphEnv(**options) for _ in unit]
     return run_episodes_batched(envs, agent.act_batch, [t.seed for t in unit])
 
 

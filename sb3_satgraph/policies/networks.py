@@ -15,7 +15,7 @@ from torch_geometric.data import HeteroData
 from torch_geometric.nn import GATv2Conv, HeteroConv
 from torch_geometric.utils import scatter
 
-from sb3_satgraph.envs.observation import NUM_NODE_FEATURES
+from sb3_satgraph.envs.observation import IS_ABSTRACT, NUM_NODE_FEATURES
 from sb3_satgraph.policies.decode import (
     ABSTRACT,
     NEIGHBOR,
@@ -27,6 +27,11 @@ from sb3_satgraph.policies.decode import (
 from sb3_satgraph.policies.sparse import SymmetricGCNConv, gcn_adjacency
 
 GNN_TYPES = ("hetero", "gcn", "static_attention")
+#: What the abstract node starts from: ``"constant"`` is the observation's row
+#: ``[0, 0, 0, 1, 0, 0]`` (the thesis); ``"pooled"`` is the mean of the place nodes' input
+#: rows (with ``is_abstract`` 1). A constant query row leaves every weight that multiplies
+#: its zero entries (layer 1's GATv2 ``lin_r`` and residual) with exactly zero gradient.
+ABSTRACT_INPUTS = ("constant", "pooled")
 NUM_LAYERS = 3
 #: Logit of a masked direction: -inf would make 0 * log(0) = NaN in the entropy term.
 MASKED_LOGIT = -1e8
@@ -48,13 +53,21 @@ class HeteroGraphEncoder(nn.Module):
         Keep the neighbour -> abstract attention of layers 1 and 2.
     heads : int
         Attention heads of every GATv2Conv (averaged, so the width stays ``hidden_dim``).
+    in_dim : int
+        Node feature columns (6, plus any extra observation channels).
     """
 
-    def __init__(self, hidden_dim: int = 64, local_attention: bool = True, heads: int = 1):
+    def __init__(
+        self,
+        hidden_dim: int = 64,
+        local_attention: bool = True,
+        heads: int = 1,
+        in_dim: int = NUM_NODE_FEATURES,
+    ):
         super().__init__()
         self.local_attention = local_attention
         self.layers = nn.ModuleList()
-        place_dim = abstract_dim = NUM_NODE_FEATURES
+        place_dim = abstract_dim = in_dim
         for layer in range(NUM_LAYERS):
             convs: dict = {
                 PLACE_TO_PLACE: SymmetricGCNConv(place_dim, hidden_dim),
@@ -102,9 +115,9 @@ class HomogeneousGCNEncoder(nn.Module):
     kind (thesis section 5.1.2, after Ravichandran et al.).
     """
 
-    def __init__(self, hidden_dim: int = 64):
+    def __init__(self, hidden_dim: int = 64, in_dim: int = NUM_NODE_FEATURES):
         super().__init__()
-        dims = [NUM_NODE_FEATURES] + [hidden_dim] * NUM_LAYERS
+        dims = [in_dim] + [hidden_dim] * NUM_LAYERS
         self.layers = nn.ModuleList(
             SymmetricGCNConv(dims[i], dims[i + 1]) for i in range(NUM_LAYERS)
         )
@@ -141,22 +154,38 @@ class SATGraphNetwork(nn.Module):
         Width of every embedding.
     heads : int
         Attention heads of the GATv2Conv layers.
+    in_dim : int
+        Node feature columns of the observation.
+    abstract_input : str
+        ``"constant"`` (thesis) or ``"pooled"``, see :data:`ABSTRACT_INPUTS`.
     """
 
-    def __init__(self, gnn: str = "hetero", hidden_dim: int = 64, heads: int = 1):
+    def __init__(
+        self,
+        gnn: str = "hetero",
+        hidden_dim: int = 64,
+        heads: int = 1,
+        in_dim: int = NUM_NODE_FEATURES,
+        abstract_input: str = "constant",
+    ):
         super().__init__()
         if gnn not in GNN_TYPES:
             raise ValueError(f"gnn must be one of {GNN_TYPES}, got {gnn!r}")
+        if abstract_input not in ABSTRACT_INPUTS:
+            raise ValueError(
+                f"abstract_input must be one of {ABSTRACT_INPUTS}, got {abstract_input!r}"
+            )
         if not isinstance(hidden_dim, int) or hidden_dim < 1:
             raise ValueError(f"hidden_dim must be a positive integer, got {hidden_dim!r}")
         if not isinstance(heads, int) or heads < 1:
             raise ValueError(f"heads must be a positive integer, got {heads!r}")
         self.gnn = gnn
         self.hidden_dim = hidden_dim
+        self.abstract_input = abstract_input
         if gnn == "gcn":
-            self.encoder: nn.Module = HomogeneousGCNEncoder(hidden_dim)
+            self.encoder: nn.Module = HomogeneousGCNEncoder(hidden_dim, in_dim)
         else:
-            self.encoder = HeteroGraphEncoder(hidden_dim, gnn == "hetero", heads)
+            self.encoder = HeteroGraphEncoder(hidden_dim, gnn == "hetero", heads, in_dim)
         self.score = nn.Sequential(
             nn.Linear(2 * hidden_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, 1)
         )
@@ -164,6 +193,12 @@ class SATGraphNetwork(nn.Module):
 
     def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
         """Masked action logits ``(B, 4)`` and the critic's latent ``(B, hidden_dim)``."""
+        if self.abstract_input == "pooled":
+            pooled_input = scatter(
+                data[PLACE].x, data[PLACE].batch, dim=0, dim_size=data.num_graphs, reduce="mean"
+            )
+            pooled_input[:, IS_ABSTRACT] = 1.0
+            data[ABSTRACT].x = pooled_input
         place, abstract = self.encoder(data)
         neighbors = place[data.neighbor_index]  # (B, 4, h): only these need a score
         pairs = th.cat([neighbors, abstract.unsqueeze(1).expand_as(neighbors)], dim=-1)

@@ -22,7 +22,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from sb3_satgraph.envs.observation import OBSERVATION_KEYS
+from sb3_satgraph.envs.observation import NUM_NODE_FEATURES, OBSERVATION_KEYS, parse_channels
 from sb3_satgraph.policies.decode import decode_observation
 from sb3_satgraph.policies.networks import SATGraphNetwork
 
@@ -36,8 +36,12 @@ class SATGraphExtractor(BaseFeaturesExtractor):
     ----------
     observation_space : gymnasium.spaces.Dict
         The env's padded graph observation space.
-    gnn, hidden_dim, heads
+    gnn, hidden_dim, heads, abstract_input
         See :class:`~sb3_satgraph.policies.networks.SATGraphNetwork`.
+    observation_channels : sequence of str
+        The env's extra observation channels (its ``observation_channels``); their count
+        must match the width of ``x``. Saved with the model, so an evaluation builds the
+        env this model needs.
     """
 
     def __init__(
@@ -46,9 +50,20 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         gnn: str = "hetero",
         hidden_dim: int = 64,
         heads: int = 1,
+        abstract_input: str = "constant",
+        observation_channels: Any = (),
     ) -> None:
         super().__init__(observation_space, features_dim=NUM_ACTIONS + hidden_dim)
-        self.network = SATGraphNetwork(gnn, hidden_dim, heads)
+        self.observation_channels = parse_channels(observation_channels)
+        in_dim = observation_space["x"].shape[-1]
+        if in_dim != NUM_NODE_FEATURES + len(self.observation_channels):
+            raise ValueError(
+                f"observation_channels={self.observation_channels} does not match the "
+                f"observation: x has {in_dim} columns, expected "
+                f"{NUM_NODE_FEATURES + len(self.observation_channels)}; pass the env's "
+                "observation_channels in policy_kwargs"
+            )
+        self.network = SATGraphNetwork(gnn, hidden_dim, heads, in_dim, abstract_input)
 
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
         logits, critic = self.network(decode_observation(observations))
@@ -91,6 +106,11 @@ class _GraphPolicyMixin:
     def _init_graph_policy(
         self, observation_space, action_space, gnn, hidden_dim, heads, kwargs
     ) -> dict[str, Any]:
+        extra = {
+            key: kwargs.pop(key)
+            for key in ("abstract_input", "observation_channels")
+            if key in kwargs
+        }
         _check_spaces(observation_space, action_space)
         if kwargs.get("net_arch"):
             raise ValueError(
@@ -98,7 +118,7 @@ class _GraphPolicyMixin:
                 "set hidden_dim instead"
             )
         kwargs["net_arch"] = []
-        features_kwargs = dict(gnn=gnn, hidden_dim=hidden_dim, heads=heads)
+        features_kwargs = dict(gnn=gnn, hidden_dim=hidden_dim, heads=heads, **extra)
         # A policy re-created by BasePolicy.load passes the saved extractor kwargs back.
         features_kwargs.update(kwargs.pop("features_extractor_kwargs", None) or {})
         kwargs["features_extractor_class"] = SATGraphExtractor
@@ -170,8 +190,10 @@ class SATGraphPolicy(_GraphPolicyMixin, ActorCriticPolicy):
     heads : int
         Attention heads of the GATv2Conv layers.
     **kwargs
-        Other ``ActorCriticPolicy`` options (``ortho_init``, ``optimizer_class``, ...);
-        ``net_arch`` is not used.
+        ``abstract_input`` (``"constant"``, the thesis, or ``"pooled"``) and
+        ``observation_channels`` (the env's extra channels) go to
+        :class:`SATGraphExtractor`; other ``ActorCriticPolicy`` options (``ortho_init``,
+        ``optimizer_class``, ...) to SB3; ``net_arch`` is not used.
     """
 
     def __init__(

@@ -31,6 +31,17 @@ def default_config(algo: str) -> Path:
     )
 
 
+def resolve_config(conf: str) -> Path:
+    """A zoo config given as a path, or as the name of one of the package's configs
+    (``ppo``, ``ppo_mask``, ``ppo_finetune``)."""
+    path = Path(conf)
+    if path.is_file():
+        return path
+    if path.suffix in ("", ".yml") and len(path.parts) == 1:
+        return default_config(path.stem)
+    raise ValueError(f"--conf-file {conf!r}: no such file")
+
+
 def _sample_graph_ppo_params(trial, n_actions: int, n_envs: int, additional_args: dict) -> dict:
     """rl-zoo's PPO search space with the graph policy's width in place of ``net_arch``."""
     from rl_zoo3.hyperparams_opt import sample_ppo_params
@@ -124,6 +135,7 @@ __all__ = [
     "EPISODE_INFO_KEYS",
     "continue_step_count",
     "default_config",
+    "resolve_config",
     "latest_checkpoint",
     "register_with_zoo",
 ]

@@ -227,6 +227,26 @@ class SearchTrackWorld:
         """``(4,)`` bool, true for each direction with a free neighbour."""
         return self.graph.neighbors[self.robot] >= 0
 
+    def viewpoint_gains(self, w_search: float = 1.0, w_track: float = 1.0) -> np.ndarray:
+        """``(N,)`` expected entropy (bits) one sensing from each node would remove, now.
+
+        Search: the search entropy in that node's view. Tracking: each discovered
+        target's expected information gain
+        (:func:`~sb3_satgraph.world.model.expected_entropy_after_sensing`). Weighted by
+        ``w_search`` / ``w_track``; the greedy planner and the ``view_gain`` observation
+        channel both read this.
+        """
+        gain = np.zeros(self.graph.num_nodes)
+        if self.config.task != "track" and w_search:
+            gain += w_search * (self._fov.astype(np.float64) @ self.search_entropy)
+        known = np.flatnonzero(self.known)
+        if self.config.task != "search" and w_track and len(known):
+            after = model.expected_entropy_after_sensing(
+                self.beliefs[known], self._fov, self.config.p_detect
+            )
+            gain += w_track * (self.belief_entropies[known][None, :] - after).sum(axis=1)
+        return gain
+
     def target_xi(self) -> np.ndarray:
         """``xi_k = sum_j H(B_j) [p_jk > 0]`` over discovered targets (thesis eq. 4.2)."""
         if self._xi is None:
