@@ -1,6 +1,12 @@
 """Train (or resume) one of the shipped models and export it into sb3_satgraph/models/.
 
     python scripts/train_pretrained.py --task sat --gnn hetero --steps 150000
+    python scripts/train_pretrained.py --task sat --recipe imitation --expert greedy \
+        --rounds 5 --steps-per-round 8000 --steps 200000
+
+Recipe ``ppo`` (the thesis): PPO from scratch with ``zoo_configs/ppo.yml``. Recipe
+``imitation``: ``satgraph-imitate`` from ``--expert`` (behaviour cloning + DAgger), then
+``--steps`` of PPO fine-tuning with ``zoo_configs/ppo_finetune.yml`` (``satgraph-train -i``).
 
 Runs ``satgraph-train`` (rl-zoo3) with the package's zoo config, checkpoints every
 ``--save-freq`` steps into ``logs/pretrained/``, resumes from the newest checkpoint when
@@ -40,16 +46,32 @@ def main() -> None:
     parser.add_argument("--w-search", type=float, default=1.0, help="reward weight (env option)")
     parser.add_argument("--w-track", type=float, default=1.0, help="reward weight (env option)")
     parser.add_argument("--variant", default="", help="suffix of the model name, e.g. track3")
+    parser.add_argument("--recipe", choices=("ppo", "imitation"), default="ppo")
+    parser.add_argument("--expert", default="greedy", help="teacher of the imitation recipe")
+    parser.add_argument("--rounds", type=int, default=5, help="imitation rounds")
+    parser.add_argument("--steps-per-round", type=int, default=8000, help="imitation states")
+    parser.add_argument("--imitation-epochs", type=int, default=4, help="passes per round")
     args = parser.parse_args()
 
     env_id = ENV_OF_TASK[args.task]
     name = f"{args.gnn}-{args.task}" + (f"-{args.variant}" if args.variant else "")
     shipped = ROOT / "sb3_satgraph" / "models" / f"{name}.json"
-    if shipped.exists() and json.loads(shipped.read_text())["timesteps"] >= args.steps:
+    shipped_meta = json.loads(shipped.read_text()) if shipped.exists() else {}
+    if (
+        shipped_meta.get("recipe", "ppo") == args.recipe
+        and shipped_meta.get("timesteps", 0) >= args.steps
+    ):
         print(f"{name}: shipped with >= {args.steps} steps, nothing to do")
         return
     log_root = ROOT / "logs" / "pretrained" / name
-    params = [f"n_epochs:{args.n_epochs}", f"policy_kwargs:dict(gnn='{args.gnn}',hidden_dim=64)"]
+    conf = "ppo_finetune" if args.recipe == "imitation" else "ppo"
+    if args.recipe == "imitation":
+        params = []  # the cloned model's own policy; epochs of the fine-tuning config
+    else:
+        params = [
+            f"n_epochs:{args.n_epochs}",
+            f"policy_kwargs:dict(gnn='{args.gnn}',hidden_dim=64)",
+        ]
     command = [
         str(Path(sys.executable).with_name("satgraph-train")),
         "--algo",
@@ -69,24 +91,71 @@ def main() -> None:
         "--progress",
         "--log-interval",
         "1",
-        "-params",
-        *params,
+        "--conf-file",
+        conf,
     ]
+    if params:
+        command += ["-params", *params]
+    from sb3_satgraph.cli.imitate import zoo_entry
+
+    env_kwargs = zoo_entry(conf, env_id)["env_kwargs"]
+    reward_kwargs = {}
     if (args.w_search, args.w_track) != (1.0, 1.0):
-        # --env-kwargs replaces the config's env_kwargs, so the reward scale is repeated.
-        command += [
-            "--env-kwargs",
-            "reward_scale:0.1",
-            f"w_search:{args.w_search}",
-            f"w_track:{args.w_track}",
+        reward_kwargs = {"w_search": args.w_search, "w_track": args.w_track}
+        # --env-kwargs replaces the config's env_kwargs, so the config's are repeated.
+        command += ["--env-kwargs"] + [
+            f"{key}:{value!r}" for key, value in {**env_kwargs, **reward_kwargs}.items()
         ]
+    imitation = {}
+    imitation_ran = False
+    wall = 0.0
+    if args.recipe == "imitation":
+        cloned = log_root / "imitate" / "cloned.zip"
+        imitate = [
+            str(Path(sys.executable).with_name("satgraph-imitate")),
+            "--env",
+            env_id,
+            "--expert",
+            args.expert,
+            "--rounds",
+            str(args.rounds),
+            "--steps-per-round",
+            str(args.steps_per_round),
+            "--epochs",
+            str(args.imitation_epochs),
+            "--seed",
+            str(args.seed),
+            "--out",
+            str(cloned),
+        ]
+        if reward_kwargs:
+            imitate += ["--env-kwargs"] + [f"{k}:{v!r}" for k, v in reward_kwargs.items()]
+        start = time.time()
+        imitation_ran = not cloned.is_file()
+        if imitation_ran:
+            subprocess.run(imitate, check=True, cwd=ROOT)
+        wall += time.time() - start
+        summary = json.loads((cloned.with_suffix(".imitate") / "summary.json").read_text())
+        rounds = summary["rounds"]
+        imitation = {
+            "expert": args.expert,
+            "rounds": len(rounds),
+            "steps_per_round": args.steps_per_round,
+            "epochs": args.imitation_epochs,
+            "labelled_states": rounds[-1]["dataset"],
+            "cross_entropy_to_expert": round(rounds[-1]["cross_entropy_after"], 4),
+            "agreement_with_expert": round(rounds[-1]["agreement_after"], 4),
+            "wall_clock_s": round(sum(r["wall_clock_s"] for r in rounds), 1),
+        }
     checkpoints = list((log_root / "ppo").glob(f"{env_id}_*/rl_model_*_steps.zip"))
     if checkpoints:  # resume the run folder holding the newest checkpoint
         newest = max(checkpoints, key=lambda p: int(p.stem.split("_")[2]))
         command += ["--resume", str(newest.parent)]
+    elif args.recipe == "imitation":
+        command += ["-i", str(cloned)]
     start = time.time()
     subprocess.run(command, check=True, cwd=ROOT)
-    wall = time.time() - start
+    wall += time.time() - start
 
     # rl-zoo saves the final model in the newest run folder of this env.
     final = max(
@@ -100,6 +169,13 @@ def main() -> None:
     os.replace(out / f".{name}.zip.tmp", out / f"{name}.zip")
     meta_path = out / f"{name}.json"
     previous = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    # A resumed run adds its time to the earlier part's; a model of another recipe is
+    # being replaced, and its time does not count.
+    earlier = (
+        previous.get("wall_clock_s", 0.0) if previous.get("recipe", "ppo") == args.recipe else 0.0
+    )
+    if imitation and not imitation_ran:
+        earlier += imitation["wall_clock_s"]  # the cloning ran before this call
     commit = subprocess.run(
         ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True
     ).stdout.strip()
@@ -111,13 +187,19 @@ def main() -> None:
         "algo": "ppo",
         "seed": args.seed,
         "timesteps": int(model.num_timesteps),
-        "config": "zoo_configs/ppo.yml",
+        "config": f"zoo_configs/{conf}.yml",
         "overrides": params,
         "w_search": args.w_search,
         "w_track": args.w_track,
-        "wall_clock_s": round(previous.get("wall_clock_s", 0.0) + wall, 1),
+        "recipe": args.recipe,
+        "observation_channels": list(env_kwargs.get("observation_channels", [])),
+        "abstract_input": model.policy.features_extractor.network.abstract_input,
+        "wall_clock_s": round(earlier + wall, 1),
         "git_commit": commit,
     }
+    if imitation:
+        meta["imitation"] = imitation
+        meta["ppo_steps"] = int(model.num_timesteps)
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
     print(json.dumps(meta, indent=2))
 

@@ -119,7 +119,7 @@ def _old_greedy_gains(world, w_search: float, w_track: float) -> np.ndarray:
 
 
 def _assert_in_space_up_to_roundoff(env: SATGraphEnv, obs: dict) -> None:
-    """Assert ``obs`` is in the env's space, allowing ``x`` 1e-12 below its lower bound.
+    """Assert ``obs`` is in the env's space (``x`` checked by its bounds, for a clear failure).
 
     Parameters
     ----------
@@ -134,7 +134,7 @@ def _assert_in_space_up_to_roundoff(env: SATGraphEnv, obs: dict) -> None:
             assert space[key].contains(value), key
     box = space["x"]
     assert obs["x"].shape == box.shape and obs["x"].dtype == box.dtype
-    assert (obs["x"] >= box.low - 1e-12).all() and (obs["x"] <= box.high).all()
+    assert (obs["x"] >= box.low).all() and (obs["x"] <= box.high).all()
 
 
 def _greedy_episode(env: SATGraphEnv, seed: int, agent: GreedyAgent | None = None):
@@ -208,13 +208,6 @@ def test_channels_equal_their_definitions_and_leave_the_thesis_columns_alone():
     assert seen_track_gain, "no discovered target: the tracking term went untested"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: SearchTrackWorld.viewpoint_gains is not clipped at 0: where a node's view "
-    "holds none of a discovered target's belief mass, belief_entropies - "
-    "expected_entropy_after_sensing is -1e-16..-1e-15 (sum(entr)/ln2 vs sum(entr/ln2)), "
-    "so the view_gain column falls below the space's lower bound 0",
-)
 def test_channel_observations_are_in_the_observation_space():
     env = SATGraphEnv(observation_channels=ALL, **TINY)
     for obs, _ in _greedy_episode(env, 0):

@@ -12,6 +12,7 @@ import pytest
 from sb3_satgraph import SATGraphEnv
 from sb3_satgraph.cli.train import build_zoo_argv
 from sb3_satgraph.evaluation import evaluate
+from sb3_satgraph.evaluation.agents import LearnedAgent
 from sb3_satgraph.pretrained import available_models, load_pretrained, model_path
 from sb3_satgraph.training import default_config, latest_checkpoint
 
@@ -133,13 +134,16 @@ def test_shipped_model_acts_on_its_env(name):
     model = load_pretrained(name)
     for key in ("env_id", "seed", "timesteps", "git_commit", "config"):
         assert key in meta
-    env = SATGraphEnv(task=meta["task"], num_targets=3, max_steps=30)
+    # A model trained with extra observation channels acts on an env that has them.
+    channels = meta.get("observation_channels", [])
+    assert list(LearnedAgent(model, name).env_options.get("observation_channels", [])) == channels
+    env = SATGraphEnv(task=meta["task"], num_targets=3, max_steps=30, observation_channels=channels)
     obs, _ = env.reset(seed=99)
     for _ in range(30):
         action, _ = model.predict(obs, deterministic=True)
         assert obs["action_mask"][int(action)] == 1
         obs, *_ = env.step(int(action))
-    big = SATGraphEnv(task=meta["task"], grid_size=21, num_targets=3)
+    big = SATGraphEnv(task=meta["task"], grid_size=21, num_targets=3, observation_channels=channels)
     obs, _ = big.reset(seed=1)
     assert obs["action_mask"][int(model.policy.predict_graph(obs))] == 1
     assert np.isfinite(meta["timesteps"])

@@ -198,7 +198,9 @@ class ObservationBuilder:
                 x[:, column] = world.beliefs.sum(axis=0)  # undiscovered rows are 0
                 continue
             if gains is None:
-                gains = world.viewpoint_gains(cfg.w_search, cfg.w_track)
+                # Where a view holds none of a belief, the gain is 0 up to round-off
+                # (-1e-16): clipped, so the observation stays inside its space.
+                gains = np.maximum(world.viewpoint_gains(cfg.w_search, cfg.w_track), 0.0)
             if name == "view_gain":
                 x[:, column] = gains
             else:

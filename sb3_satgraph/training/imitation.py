@@ -54,7 +54,8 @@ class ImitationConfig:
         A registered SATGraph id, e.g. ``"SATGraph-SAT-v0"``.
     expert : str
         The teacher: a harness agent name (``greedy``, ``nbv3``, ``hetero:sat``, a
-        ``.zip``).
+        ``.zip``). ``greedy``, ``nbv1`` and ``nbv3`` plan with the env's reward weights
+        ``w_search`` / ``w_track``.
     rounds : int
         Rounds of data collection and fitting (round 0 is behaviour cloning).
     steps_per_round : int
@@ -153,6 +154,18 @@ def _stack(observations: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {key: np.stack([o[key] for o in observations]) for key in OBSERVATION_KEYS}
 
 
+def _teacher(config: ImitationConfig, env: gym.Env):
+    """The teacher agent; a planner with reward weights plans with the env's (``greedy``
+    on a ``w_track=3`` env pursues that reward, as the student will)."""
+    from sb3_satgraph.evaluation.agents import make_agent
+
+    teacher = make_agent(config.expert)
+    if hasattr(teacher, "search_weight") and config.expert in ("greedy", "nbv1", "nbv3"):
+        teacher.search_weight = env.config.w_search
+        teacher.track_weight = env.config.w_track
+    return teacher
+
+
 def _discounted(rewards: list[float], gamma: float) -> np.ndarray:
     out = np.empty(len(rewards))
     running = 0.0
@@ -177,12 +190,10 @@ def collect_round(
         The state arrays of :data:`_STATE_KEYS` and the graph arrays of
         :data:`_GRAPH_KEYS` (one row per episode; ``graph`` indexes them).
     """
-    from sb3_satgraph.evaluation.agents import make_agent
-
     beta = config.beta_decay**round_index
     rng = np.random.default_rng(_round_seed(config, round_index, 0))
     th.manual_seed(int(rng.integers(2**31)))
-    teachers = [make_agent(config.expert) for _ in envs]
+    teachers = [_teacher(config, env) for env in envs]
     episode_seeds = _round_seed(config, round_index, 1)
     states: dict[str, list] = {key: [] for key in _STATE_KEYS}
     graphs: dict[str, list] = {key: [] for key in _GRAPH_KEYS}

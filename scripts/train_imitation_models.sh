@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# The shipped models of the imitation recipe (issue 10): behaviour cloning + DAgger from the
+# greedy planner (satgraph-imitate), then PPO fine-tuning with zoo_configs/ppo_finetune.yml.
+#   bash scripts/train_imitation_models.sh 1      # seed 1 (the base models)
+#   bash scripts/train_imitation_models.sh 2      # seed 2 (exported as <name>-seed2)
+# Re-running resumes whatever a kill interrupted (imitation rounds and PPO checkpoints).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+SEED=${1:?usage: train_imitation_models.sh SEED}
+VARIANT=$([ "$SEED" = 1 ] && echo "" || echo "seed$SEED")
+SUFFIX=$([ "$SEED" = 1 ] && echo "" || echo "-seed$SEED")
+PY=.venv/bin/python
+T="$PY scripts/train_pretrained.py --recipe imitation --expert greedy --seed $SEED"
+$T --task sat    --rounds 5 --steps-per-round 8000 --steps 160000 ${VARIANT:+--variant $VARIANT}
+$T --task track  --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 120000 ${VARIANT:+--variant $VARIANT}
+$T --task search --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 120000 ${VARIANT:+--variant $VARIANT}
+$T --task sat    --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 120000 --w-search 0.5 --w-track 3.0 \
+    --variant "track3$SUFFIX"
