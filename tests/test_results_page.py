@@ -1,4 +1,5 @@
-"""The shipped results page: complete, at the issue's 50 episodes, and rebuilt from disk."""
+"""The shipped results page: complete, at each scenario's episode count (50; 100 for the
+held-out set-ups), and rebuilt from disk."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from sb3_satgraph.evaluation.scenarios import get_scenario
+
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("make_results", ROOT / "scripts" / "make_results.py")
 make_results = importlib.util.module_from_spec(_spec)
@@ -16,14 +19,15 @@ _spec.loader.exec_module(make_results)
 
 
 @pytest.mark.parametrize("scenario", make_results.ORDER)
-def test_saved_results_have_50_episodes_and_every_seed(scenario):
+def test_saved_results_have_all_episodes_and_every_seed(scenario):
     out, figures = make_results.saved_run(scenario)
     run = json.loads((out / "run.json").read_text())
-    assert run["episodes"] == 50
+    episodes = get_scenario(scenario).episodes
+    assert run["episodes"] == episodes >= 50
     summary = pd.read_csv(out / "summary.csv")
     learned = summary[summary.agent.str.contains(":")]
     assert len(learned) and (learned.seeds >= 2).all()
-    assert (learned.episodes == 50 * learned.seeds).all()
+    assert (learned.episodes == episodes * learned.seeds).all()
     assert figures
     # The committed page shows exactly these tables.
     page = (ROOT / "docs" / "results.md").read_text()

@@ -4,6 +4,12 @@ Every episode is a pure function of (agent, training seed, env options, episode 
 same seeds give the same maps, starts and target trajectories for every agent (MODEL.md
 3), and the results do not depend on the backend or the number of workers. Finished
 episodes are written one file each, so an interrupted run resumes where it stopped.
+
+Each file stores the key of everything that determined it (:func:`episode_key`: the agent,
+the content hash of a learned agent's model file, the point, the env options, the episode
+and its seed). A rerun into the same folder reuses a file only if its key is the task's;
+an episode run with other settings, an older or damaged file is run again and replaced, so
+results of two settings never mix.
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ import hashlib
 import json
 import os
 import re
+import zipfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
@@ -122,18 +129,62 @@ def make_units(tasks: list[EpisodeTask], batch_size: int) -> list[tuple[EpisodeT
     return sorted(units, key=len, reverse=True)
 
 
-def save_result(result: EpisodeResult, path: Path) -> None:
+def _file_hash(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def episode_key(task: EpisodeTask, model_hashes: dict[tuple[str, int], str] | None = None) -> str:
+    """A digest of everything that determines ``task``'s episode.
+
+    ``model_hashes`` caches the content hash of learned agents' model files by
+    ``(agent, member)``.
+    """
+    from sb3_satgraph.evaluation.agents import is_learned, learned_model_paths
+
+    model = ""
+    if is_learned(task.agent):
+        cache = {} if model_hashes is None else model_hashes
+        if (task.agent, task.member) not in cache:
+            path = learned_model_paths(task.agent)[task.member]
+            cache[(task.agent, task.member)] = _file_hash(path)
+        model = cache[(task.agent, task.member)]
+    fields = {**asdict(task), "model_sha256": model}
+    text = json.dumps(fields, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def save_result(result: EpisodeResult, path: Path, key: str = "") -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     scalars = {k: v for k, v in asdict(result).items() if k not in _ARRAYS}
     tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, meta=json.dumps(scalars), **{k: getattr(result, k) for k in _ARRAYS})
+    arrays = {k: getattr(result, k) for k in _ARRAYS}
+    np.savez(tmp, meta=json.dumps(scalars), key=np.array(key), **arrays)
     os.replace(tmp, path)  # atomic: a killed run never leaves half a file
 
 
+def stored_key(path: Path) -> str | None:
+    """The key saved in an episode file; ``None`` if it is missing, old or unreadable."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as data:
+            return str(data["key"]) if "key" in data.files else None
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as error:
+        print(f"note: {path} is damaged ({type(error).__name__}); running that episode again")
+        return None
+
+
 def load_result(path: Path) -> EpisodeResult:
-    with np.load(path) as data:
-        scalars = json.loads(str(data["meta"]))
-        return EpisodeResult(**scalars, **{k: data[k] for k in _ARRAYS})
+    try:
+        with np.load(path) as data:
+            scalars = json.loads(str(data["meta"]))
+            return EpisodeResult(**scalars, **{k: data[k] for k in _ARRAYS})
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as error:
+        raise ValueError(f"episode file {path} is unreadable ({error}); delete it") from None
 
 
 def episode_seed(base_seed: int, point: str, episode: int) -> int:
@@ -142,29 +193,33 @@ def episode_seed(base_seed: int, point: str, episode: int) -> int:
     return int.from_bytes(digest[:4], "little")
 
 
-def _save_unit(unit: tuple[EpisodeTask, ...], results: list[EpisodeResult], root: Path) -> None:
+def _save_unit(
+    unit: tuple[EpisodeTask, ...], results: list[EpisodeResult], root: Path, keys: dict
+) -> None:
     for task, result in zip(unit, results, strict=True):
-        save_result(result, task.file(root))
+        save_result(result, task.file(root), keys[task])
 
 
-def _run_local(units: list[tuple], root: Path, workers: int, progress: bool) -> None:
+def _run_local(units: list[tuple], root: Path, workers: int, progress: bool, keys: dict) -> None:
     total = sum(len(unit) for unit in units)
     bar = tqdm(total=total, desc="episodes", unit="ep", disable=not progress)
     if workers <= 1:
         for unit in units:
-            _save_unit(unit, run_unit(unit), root)
+            _save_unit(unit, run_unit(unit), root, keys)
             bar.update(len(unit))
     else:
         # spawn: safe with torch's thread pools, whatever the parent has done.
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
             futures = {pool.submit(run_unit, unit): unit for unit in units}
             for future in as_completed(futures):
-                _save_unit(futures[future], future.result(), root)
+                _save_unit(futures[future], future.result(), root, keys)
                 bar.update(len(futures[future]))
     bar.close()
 
 
-def _run_ray(units: list[tuple], root: Path, address: str | None, progress: bool) -> None:
+def _run_ray(
+    units: list[tuple], root: Path, address: str | None, progress: bool, keys: dict
+) -> None:
     try:
         import ray
     except ImportError:
@@ -179,7 +234,7 @@ def _run_ray(units: list[tuple], root: Path, address: str | None, progress: bool
         done, _ = ray.wait(list(pending), num_returns=1)
         for ref in done:
             unit = pending.pop(ref)
-            _save_unit(unit, ray.get(ref), root)
+            _save_unit(unit, ray.get(ref), root, keys)
             bar.update(len(unit))
     bar.close()
 
@@ -193,7 +248,7 @@ def run_tasks(
     progress: bool = True,
     batch_size: int = 50,
 ) -> list[EpisodeTask]:
-    """Run the tasks whose result file does not exist yet; return those that were run.
+    """Run the tasks without a result file of their own key; return those that were run.
 
     Learned agents' episodes run in lockstep batches of up to ``batch_size`` (1: one
     by one), see :func:`run_unit`.
@@ -202,12 +257,14 @@ def run_tasks(
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    todo = [t for t in tasks if not t.file(root).is_file()]
+    model_hashes: dict[tuple[str, int], str] = {}
+    keys = {t: episode_key(t, model_hashes) for t in tasks}
+    todo = [t for t in tasks if stored_key(t.file(root)) != keys[t]]
     if not todo:
         return []
     units = make_units(todo, batch_size)
     if backend == "local":
-        _run_local(units, root, workers or os.cpu_count() or 1, progress)
+        _run_local(units, root, workers or os.cpu_count() or 1, progress, keys)
     else:
-        _run_ray(units, root, address, progress)
+        _run_ray(units, root, address, progress, keys)
     return todo
