@@ -67,7 +67,11 @@ def test_observation_content(rng):
     assert np.array_equal(obs["action_mask"], (world.graph.neighbors[robot] >= 0))
     assert np.array_equal(env.action_masks(), obs["action_mask"] > 0)
     assert info["robot"].tolist() == world.graph.cells[robot].tolist()
-    assert info["targets"].shape == (world.num_targets, 2)
+    # Padded to the config's largest count (a fixed shape for vector envs), -1 rows after.
+    assert info["targets"].shape == (env.config.max_targets, 2)
+    m = world.num_targets
+    assert np.array_equal(info["targets"][:m], world.graph.cells[world.targets])
+    assert (info["targets"][m:] == -1).all()
 
 
 def test_fresh_arrays_every_step():

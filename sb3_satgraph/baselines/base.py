@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from sb3_satgraph.envs.satgraph_env import SATGraphEnv
+from sb3_satgraph.world.graph import Action
 from sb3_satgraph.world.world import SearchTrackWorld
 
 
@@ -41,7 +42,7 @@ class Agent(ABC):
 
     @abstractmethod
     def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
-        """The direction to move, 0..3."""
+        """The direction to move: an :class:`~sb3_satgraph.world.graph.Action` value."""
 
     def _random_best(self, scores: np.ndarray, candidates: np.ndarray) -> int:
         """A uniformly random candidate among those with the highest score."""
@@ -63,7 +64,8 @@ class Agent(ABC):
     def _random_valid_move(self) -> int:
         valid = np.flatnonzero(self.world.action_mask())
         if not len(valid):
-            return 0  # a one-node map: every move is masked and leaves the robot in place
+            # A one-node map: every move is masked and leaves the robot in place.
+            return int(Action.NORTH)
         return int(valid[self.rng.integers(len(valid))])
 
 

@@ -81,8 +81,8 @@ class NBVAgent(Agent):
         nodes, mean_adjacency, local = self._subgraph(world.robot)
         in_sub = local >= 0
         fov = world.fov_dense
-        searching = cfg.task != "track" and self.search_weight > 0
-        tracking = cfg.task != "search" and self.track_weight > 0
+        searching = cfg.has_search and self.search_weight > 0
+        tracking = cfg.has_track and self.track_weight > 0
 
         # Targets whose belief can reach a view of this plan: mass within the subgraph,
         # dilated by one hop per target tick the horizon contains.

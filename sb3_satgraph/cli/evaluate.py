@@ -10,6 +10,7 @@ import argparse
 import ast
 import sys
 
+from sb3_satgraph.cli import fail
 from sb3_satgraph.evaluation.scenarios import SCENARIOS
 
 
@@ -21,9 +22,10 @@ def _parse_value(text: str):
 
 
 def parse_overrides(items: list[str]) -> dict:
-    from sb3_satgraph.world.config import WorldConfig
+    """``--set key=value`` items -> env options (names from the env's ``ENV_OPTIONS``)."""
+    from sb3_satgraph.envs.satgraph_env import ENV_OPTIONS
 
-    allowed = set(WorldConfig.__dataclass_fields__) - {"user_map"} | {"max_nodes", "max_edges"}
+    allowed = set(ENV_OPTIONS)
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
@@ -83,15 +85,23 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.scenario:
         parser.error("--scenario is required (or --list)")
+    if args.workers is not None and args.workers < 1:
+        fail(parser, f"--workers must be >= 1 (leave it out for all cores), got {args.workers}")
+    agents = None
+    if args.agents is not None:
+        agents = [name.strip() for name in args.agents.split(",") if name.strip()]
+        if not agents:
+            fail(parser, "--agents is empty; name at least one agent (or leave it out)")
     from sb3_satgraph.evaluation.harness import evaluate
 
+    out = args.out or f"eval_output/{args.scenario}"
     try:
         result = evaluate(
             args.scenario,
-            agents=args.agents.split(",") if args.agents else None,
+            agents=agents,
             episodes=args.episodes,
             seed=args.seed,
-            out=args.out or f"eval_output/{args.scenario}",
+            out=out,
             overrides=parse_overrides(args.set),
             workers=args.workers,
             batch_size=args.batch_size,
@@ -103,6 +113,13 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as error:
         print(f"satgraph-eval: error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(
+            f"\nsatgraph-eval: interrupted; run the same command again to resume (the "
+            f"finished episodes in {out} are kept)",
+            file=sys.stderr,
+        )
+        return 130
     for spec in result.skipped_agents:
         print(f"note: {spec} is not shipped; skipped")
     print((result.out / "summary.md").read_text())

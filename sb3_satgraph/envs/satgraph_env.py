@@ -17,8 +17,23 @@ from sb3_satgraph.envs.observation import (
     observation_space,
     parse_channels,
 )
-from sb3_satgraph.world.config import WorldConfig, _integer
+from sb3_satgraph.world.config import MAX_LATTICE_POINTS, WORLD_OPTIONS, WorldConfig, _integer
+from sb3_satgraph.world.graph import MAX_HOP_NODES, Action
 from sb3_satgraph.world.world import SearchTrackWorld
+
+#: Options of the env on top of the world's: the observation's padding and channels.
+OBSERVATION_OPTIONS = ("max_nodes", "max_edges", "observation_channels")
+#: Every option that changes an episode or its observation: the world's and the
+#: observation's. ``satgraph-eval --set``, the harness and the env's own check of unknown
+#: keywords all read this list.
+ENV_OPTIONS: tuple[str, ...] = (*WORLD_OPTIONS, *OBSERVATION_OPTIONS)
+#: Options that only change rendered frames.
+RENDER_OPTIONS = ("render_mode", "render_cell_pixels")
+#: Largest padding accepted (a map has at most ``MAX_LATTICE_POINTS`` nodes, 4 edges each).
+MAX_PADDED_NODES = MAX_LATTICE_POINTS + 1
+MAX_PADDED_EDGES = 4 * MAX_LATTICE_POINTS
+#: Largest side of a rendered frame in pixels.
+MAX_FRAME_PIXELS = 8192
 
 
 class SATGraphEnv(gym.Env):
@@ -31,15 +46,16 @@ class SATGraphEnv(gym.Env):
     ----------
     max_nodes : int or None
         Rows of the padded node features; default ``grid_size**2 + 1`` (exact for a user
-        map: its free nodes + 1). Pass one value, e.g. 442, to give 11x11, 15x15 and 21x21
-        maps the same observation space.
+        map: its free nodes + 1), at most 100001. Pass one value, e.g. 442, to give
+        11x11, 15x15 and 21x21 maps the same observation space.
     max_edges : int or None
         Columns of the padded edge index; default the edges of an obstacle-free lattice
-        (exact for a user map).
+        (exact for a user map), at most 400000.
     render_mode : str or None
         ``"rgb_array"`` or ``"human"`` (a matplotlib window).
     render_cell_pixels : int
-        Pixels per lattice cell in rendered frames.
+        Pixels per lattice cell in rendered frames (>= 4; a frame is at most 8192 pixels
+        wide).
     observation_channels : sequence of str
         Extra node-feature columns after the thesis's six, from
         :data:`~sb3_satgraph.envs.observation.EXTRA_CHANNELS` (``belief_mass``,
@@ -50,9 +66,17 @@ class SATGraphEnv(gym.Env):
     Notes
     -----
     Observation: a ``Dict`` of float32 ``Box`` es (MODEL.md 7), see
-    :mod:`sb3_satgraph.envs.observation`. Action: ``Discrete(4)``, 0 north (+row),
-    1 east, 2 south, 3 west; a masked action leaves the robot in place and sets
-    ``info["invalid_action"]``. ``action_masks()`` serves sb3-contrib's MaskablePPO.
+    :mod:`sb3_satgraph.envs.observation`. Action: ``Discrete(4)``, the
+    :class:`~sb3_satgraph.world.graph.Action` values 0 north (+row), 1 east, 2 south,
+    3 west; a masked action leaves the robot in place and sets ``info["invalid_action"]``.
+    ``action_masks()`` serves sb3-contrib's MaskablePPO.
+
+    Info: ``search_entropy``, ``track_entropy`` (bits, float), ``n_discovered``,
+    ``num_targets``, ``step`` (int), ``invalid_action`` (bool), ``robot`` (``(2,)``
+    ``(row, col)``) and ``targets``: ``(max_targets, 2)`` int64 ``(row, col)`` of the true
+    targets, rows ``num_targets ..`` padded with -1. Every value has the same type and
+    shape in every episode of an env, so Gymnasium's vector envs (``gym.make_vec``) can
+    stack them.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 8}
@@ -69,12 +93,11 @@ class SATGraphEnv(gym.Env):
         observation_channels: Any = (),
         **world_options: Any,
     ) -> None:
-        unknown = set(world_options) - set(WorldConfig.__dataclass_fields__) - {"user_map"}
+        unknown = set(world_options) - set(WORLD_OPTIONS)
         if unknown:
-            allowed = sorted(set(WorldConfig.__dataclass_fields__) - {"user_map"})
             raise ValueError(
-                f"unknown option(s) {sorted(unknown)}; allowed: {allowed} and max_nodes, "
-                "max_edges, render_mode, render_cell_pixels, observation_channels"
+                f"unknown option(s) {sorted(unknown)}; allowed: "
+                f"{sorted((*ENV_OPTIONS, *RENDER_OPTIONS))}"
             )
         self.config = WorldConfig(**world_options)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -94,6 +117,11 @@ class SATGraphEnv(gym.Env):
             need_nodes, need_edges = default_max_nodes(g), default_max_edges(g)
         self.max_nodes = need_nodes if max_nodes is None else _integer("max_nodes", max_nodes)
         self.max_edges = need_edges if max_edges is None else _integer("max_edges", max_edges)
+        # Checked before the observation space, which allocates its padded bounds.
+        if self.max_nodes > MAX_PADDED_NODES:
+            raise ValueError(f"max_nodes must be <= {MAX_PADDED_NODES}, got {self.max_nodes}")
+        if self.max_edges > MAX_PADDED_EDGES:
+            raise ValueError(f"max_edges must be <= {MAX_PADDED_EDGES}, got {self.max_edges}")
         if self.max_nodes < need_nodes:
             raise ValueError(
                 f"max_nodes={self.max_nodes} is smaller than this map needs: >= {need_nodes} "
@@ -117,6 +145,11 @@ class SATGraphEnv(gym.Env):
             )
         self.observation_channels = parse_channels(observation_channels)
         cfg = self.config
+        if "reach_gain" in self.observation_channels and cfg.max_free_nodes > MAX_HOP_NODES:
+            raise ValueError(
+                f"observation_channels: reach_gain needs all-pairs hop distances, at most "
+                f"{MAX_HOP_NODES} free nodes; this map has up to {cfg.max_free_nodes}"
+            )
         largest_gain = abs(cfg.w_search) * need_nodes + abs(cfg.w_track) * cfg.max_targets * (
             np.log2(max(need_nodes, 2))
         )
@@ -133,10 +166,15 @@ class SATGraphEnv(gym.Env):
         self.observation_space = observation_space(
             self.max_nodes, self.max_edges, self.observation_channels
         )
-        self.action_space = gym.spaces.Discrete(4)
+        self.action_space = gym.spaces.Discrete(len(Action))
         self._cell_pixels = _integer("render_cell_pixels", render_cell_pixels)
         if self._cell_pixels < 4:
             raise ValueError(f"render_cell_pixels must be >= 4, got {self._cell_pixels}")
+        if self._cell_pixels * g > MAX_FRAME_PIXELS:
+            raise ValueError(
+                f"render_cell_pixels={self._cell_pixels} on a {g}x{g} map gives frames wider "
+                f"than {MAX_FRAME_PIXELS} pixels"
+            )
         self._renderer = None
         self._figure = None
         self._started = False
@@ -167,7 +205,7 @@ class SATGraphEnv(gym.Env):
             direction = int(action)
         except (TypeError, ValueError):
             raise ValueError(f"action must be an integer in 0..3, got {action!r}") from None
-        if not 0 <= direction < 4 or direction != action:
+        if not 0 <= direction < len(Action) or direction != action:
             raise ValueError(f"action must be an integer in 0..3, got {action!r}")
         result = self.world.step(direction)
         self._invalid = result.invalid_action
@@ -228,13 +266,17 @@ class SATGraphEnv(gym.Env):
     def _info(self) -> dict[str, Any]:
         world = self.world
         cells = world.graph.cells
+        # Padded to the config's largest target count: a vector env stacks every info
+        # value into one array, so its shape must not change with the episode's count.
+        targets = np.full((self.config.max_targets, 2), -1, dtype=np.int64)
+        targets[: world.num_targets] = cells[world.targets]
         return {
             "search_entropy": world.search_entropy_total,
             "track_entropy": world.track_entropy_total,
             "n_discovered": world.n_discovered,
             "num_targets": world.num_targets,
             "robot": cells[world.robot].copy(),
-            "targets": cells[world.targets].reshape(-1, 2),
+            "targets": targets,
             "invalid_action": self._invalid,
             "step": world.t,
         }

@@ -25,8 +25,9 @@ from torch import nn
 from sb3_satgraph.envs.observation import NUM_NODE_FEATURES, OBSERVATION_KEYS, parse_channels
 from sb3_satgraph.policies.decode import decode_observation
 from sb3_satgraph.policies.networks import SATGraphNetwork
+from sb3_satgraph.world.graph import Action
 
-NUM_ACTIONS = 4
+NUM_ACTIONS = len(Action)  # one logit per move, in Action order
 
 
 class SATGraphExtractor(BaseFeaturesExtractor):

@@ -21,6 +21,25 @@ GENERATED_MAPS = ("empty", "cluttered")
 
 DEFAULT_GRID_SIZE = 15
 
+#: Upper bounds of the options that size an allocation. Generous for the thesis's maps
+#: (at most 21x21, 20 targets), small enough that a typo fails at once with a
+#: ``ValueError`` naming the option instead of a ``MemoryError`` seconds later.
+#:
+#: ``MAX_LATTICE_POINTS``  ``grid_size**2`` (every lattice point may be a node): 10^5,
+#:                         i.e. ``grid_size <= 316``.
+#: ``MAX_TARGETS``         the largest ``num_targets``: beliefs are a dense (M, N) array.
+#: ``MAX_FOV_NODES``       nodes in one field of view, ``sensor_range / resolution``
+#:                         lattice steps in radius, clipped to the map.
+#: ``MAX_FOV_ENTRIES``     lattice points x field-of-view nodes: the entries of the
+#:                         field-of-view matrix (about 16 bytes each while it is built).
+#: ``MAX_STEPS``           ``max_steps`` (every step is recorded) and ``n_vel``.
+MAX_LATTICE_POINTS = 100_000
+MAX_GRID_SIZE = 316
+MAX_TARGETS = 100
+MAX_FOV_NODES = 4096
+MAX_FOV_ENTRIES = 25_000_000
+MAX_STEPS = 1_000_000
+
 # Thesis section 4.2.2 / MODEL.md 6: episode length of `search` and `sat` per lattice size.
 _MAX_STEPS_ANCHORS = {11: 200, 15: 800, 21: 2000}
 _TRACK_MAX_STEPS = 250
@@ -87,6 +106,15 @@ def parse_target_range(value: Any) -> tuple[int, int]:
     return low, high
 
 
+def check_grid_size(name: str, grid_size: int) -> None:
+    """Raise a ``ValueError`` naming ``name`` if ``grid_size`` exceeds :data:`MAX_GRID_SIZE`."""
+    if grid_size > MAX_GRID_SIZE:
+        raise ValueError(
+            f"{name}: a {grid_size}x{grid_size} lattice is too large; at most "
+            f"{MAX_GRID_SIZE}x{MAX_GRID_SIZE} ({MAX_LATTICE_POINTS} lattice points)"
+        )
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     """Every option of the search-and-track world, validated on construction.
@@ -96,25 +124,31 @@ class WorldConfig:
     task : str
         ``"search"``, ``"track"`` or ``"sat"`` (MODEL.md 6).
     grid_size : int or None
-        Side of the square lattice (>= 2). ``None``: 15 for generated maps, the map's own
-        size for a user map.
+        Side of the square lattice, in [2, 316] (at most 10^5 lattice points). ``None``:
+        15 for generated maps, the map's own size for a user map.
     resolution : float
         Lattice spacing in metres (> 0).
     obstacles : str, numpy.ndarray or os.PathLike
         ``"empty"``, ``"cluttered"``, a boolean occupancy array indexed ``[row, col]``
-        (true = occupied), or the path of a ``.txt`` (``.``/``#``) or image file.
+        (true = occupied), or the path of a ``.txt`` (``.``/``#``) or image file (dark
+        pixels are obstacles, fully transparent ones free; see
+        :func:`~sb3_satgraph.world.maps.load_user_map`). Any file that cannot be read as
+        a map is a ``ValueError`` naming ``obstacles`` and the path.
     obstacle_density : float
         Fraction of the area covered by random obstacles on ``"cluttered"`` maps, in [0, 1).
     num_targets : int or (int, int)
-        Number of targets, or an inclusive range drawn per episode.
+        Number of targets, or an inclusive range drawn per episode; at most 100.
     sensor_range : float
-        Field-of-view radius in metres (> 0).
+        Field-of-view radius in metres (> 0). The field of view, ``sensor_range /
+        resolution`` lattice steps in radius clipped to the map, may hold at most 4096
+        nodes, and lattice points x field-of-view nodes may be at most 2.5 * 10^7 (the
+        entries of the precomputed field-of-view matrix).
     line_of_sight : bool
         Drop field-of-view nodes hidden behind obstacles.
     p_detect : float
         Probability that a target in the field of view is detected, in (0, 1].
     n_vel : int
-        Robot steps per target move (>= 1).
+        Robot steps per target move, in [1, 10^6].
     diffusion_coef : float
         Search-map diffusion coefficient C, in [0, 1].
     search_init : str
@@ -129,7 +163,7 @@ class WorldConfig:
     h_term : float
         ``search`` terminates when every node's entropy is below this, in (0, 1].
     max_steps : int or None
-        Episode length; ``None`` picks :func:`default_max_steps`.
+        Episode length, in [1, 10^6]; ``None`` picks :func:`default_max_steps`.
     position_scale : float
         Metres that the ``dx``, ``dy`` features are divided by (> 0).
     """
@@ -156,7 +190,7 @@ class WorldConfig:
     user_map: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        # Local import: maps imports nothing from here, and config must stay importable alone.
+        # Local import: maps imports this module's bounds (a cycle at import time otherwise).
         from sb3_satgraph.world.maps import load_user_map
 
         set_ = object.__setattr__
@@ -185,6 +219,7 @@ class WorldConfig:
         grid_size = _integer("grid_size", grid_size)
         if grid_size < 2:
             raise ValueError(f"grid_size must be >= 2, got {grid_size}")
+        check_grid_size("grid_size", grid_size)
         set_(self, "grid_size", grid_size)
 
         density = _number("obstacle_density", self.obstacle_density)
@@ -192,11 +227,14 @@ class WorldConfig:
             raise ValueError(f"obstacle_density must be in [0, 1), got {density}")
         set_(self, "obstacle_density", density)
         set_(self, "num_targets", parse_target_range(self.num_targets))
+        if self.num_targets[1] > MAX_TARGETS:
+            raise ValueError(f"num_targets must be <= {MAX_TARGETS}, got {self.num_targets[1]}")
 
         sensor_range = _number("sensor_range", self.sensor_range)
         if sensor_range <= 0:
             raise ValueError(f"sensor_range must be > 0 metres, got {sensor_range}")
         set_(self, "sensor_range", sensor_range)
+        self._check_field_of_view(grid_size)
         if not isinstance(self.line_of_sight, (bool, np.bool_)):
             raise ValueError(f"line_of_sight must be True or False, got {self.line_of_sight!r}")
         set_(self, "line_of_sight", bool(self.line_of_sight))
@@ -206,8 +244,8 @@ class WorldConfig:
             raise ValueError(f"p_detect must be in (0, 1], got {p_detect}")
         set_(self, "p_detect", p_detect)
         n_vel = _integer("n_vel", self.n_vel)
-        if n_vel < 1:
-            raise ValueError(f"n_vel must be >= 1, got {n_vel}")
+        if not 1 <= n_vel <= MAX_STEPS:
+            raise ValueError(f"n_vel must be in [1, {MAX_STEPS}], got {n_vel}")
         set_(self, "n_vel", n_vel)
         coef = _number("diffusion_coef", self.diffusion_coef)
         if not 0.0 <= coef <= 1.0:
@@ -238,9 +276,43 @@ class WorldConfig:
             set_(self, "max_steps", default_max_steps(self.task, grid_size))
         else:
             max_steps = _integer("max_steps", self.max_steps)
-            if max_steps < 1:
-                raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+            if not 1 <= max_steps <= MAX_STEPS:
+                raise ValueError(f"max_steps must be in [1, {MAX_STEPS}], got {max_steps}")
             set_(self, "max_steps", max_steps)
+
+    def _check_field_of_view(self, grid_size: int) -> None:
+        # Before any map exists: the field-of-view matrix has up to one entry per lattice
+        # point and stencil offset, so bound both (resolution=1e-9 or sensor_range=1e9 on
+        # a large map would otherwise ask for terabytes).
+        from sb3_satgraph.world.sensing import stencil_size
+
+        nodes = stencil_size(self.sensor_range, self.resolution, grid_size)
+        entries = nodes * grid_size * grid_size
+        if nodes > MAX_FOV_NODES or entries > MAX_FOV_ENTRIES:
+            raise ValueError(
+                f"sensor_range={self.sensor_range:g} m at resolution={self.resolution:g} m "
+                f"gives a field of view of {nodes} nodes on a {grid_size}x{grid_size} map "
+                f"({entries:.3g} field-of-view entries); at most {MAX_FOV_NODES} nodes and "
+                f"{MAX_FOV_ENTRIES:.3g} entries: use a smaller sensor_range or a larger "
+                "resolution"
+            )
+
+    @property
+    def has_search(self) -> bool:
+        """Whether the task searches (``search``, ``sat``).
+
+        Without search (``track``) every target is known at reset and the search map is
+        zero; the search term is absent from the reward.
+        """
+        return self.task != "track"
+
+    @property
+    def has_track(self) -> bool:
+        """Whether tracking enters the reward (``track``, ``sat``).
+
+        Without it (``search``) the episode also ends once the search map is cleared.
+        """
+        return self.task != "search"
 
     @property
     def max_targets(self) -> int:
@@ -255,3 +327,11 @@ class WorldConfig:
 
             return int((~largest_free_component(self.user_map)).sum())
         return self.grid_size * self.grid_size
+
+
+#: Names of every world option (the keyword arguments of :class:`WorldConfig`). The env,
+#: ``satgraph-eval --set`` and the harness all take their option names from here and
+#: from :data:`sb3_satgraph.envs.satgraph_env.ENV_OPTIONS`.
+WORLD_OPTIONS: tuple[str, ...] = tuple(
+    name for name, spec in WorldConfig.__dataclass_fields__.items() if spec.init
+)

@@ -2,13 +2,28 @@
 
 from __future__ import annotations
 
+from enum import IntEnum
+
 import numpy as np
 import scipy.sparse as sp
 
-#: Row / column step of each action, in action order: 0 north (+row), 1 east (+col),
-#: 2 south (-row), 3 west (-col).
+
+class Action(IntEnum):
+    """The robot's moves, the env's ``Discrete(4)`` actions. North is +row."""
+
+    NORTH = 0
+    EAST = 1
+    SOUTH = 2
+    WEST = 3
+
+
+#: Row / column step of each action, indexed by :class:`Action`: north (+row), east
+#: (+col), south (-row), west (-col).
 DIRECTIONS = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)], dtype=np.int64)
-DIRECTION_NAMES = ("north", "east", "south", "west")
+DIRECTION_NAMES = tuple(action.name.lower() for action in Action)
+#: The all-pairs hop distances are a dense (N, N) array (8 bytes an entry, twice while
+#: they are computed): planners that need them refuse larger maps.
+MAX_HOP_NODES = 10_000
 
 
 class LatticeGraph:
@@ -33,7 +48,8 @@ class LatticeGraph:
     node_of_cell : numpy.ndarray
         ``(grid_size, grid_size)`` node index of each cell, -1 where occupied.
     neighbors : numpy.ndarray
-        ``(N, 4)`` node index of the neighbour in each direction, -1 if none.
+        ``(N, 4)`` node index of the neighbour in each direction (column = :class:`Action`),
+        -1 if none.
     edge_index : numpy.ndarray
         ``(2, E)`` directed edges (both directions of every lattice edge), sorted by source.
     mean_adjacency : scipy.sparse.csr_matrix
@@ -84,8 +100,21 @@ class LatticeGraph:
 
     @property
     def hop_distances(self) -> np.ndarray:
-        """``(N, N)`` shortest-path lengths in edges (computed once, on first use)."""
+        """``(N, N)`` shortest-path lengths in edges (computed once, on first use).
+
+        Raises
+        ------
+        ValueError
+            If the graph has more than :data:`MAX_HOP_NODES` nodes (the array alone would
+            take ``8 N^2`` bytes).
+        """
         if self._hops is None:
+            if self.num_nodes > MAX_HOP_NODES:
+                raise ValueError(
+                    f"grid_size: all-pairs hop distances of {self.num_nodes} nodes would need "
+                    f"{16 * self.num_nodes**2 / 2**30:.1f} GiB; planners and the reach_gain "
+                    f"channel take maps of at most {MAX_HOP_NODES} free nodes"
+                )
             from scipy.sparse.csgraph import shortest_path
 
             hops = shortest_path(self.adjacency, method="D", unweighted=True)

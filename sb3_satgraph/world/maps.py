@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
+from sb3_satgraph.world.config import MAX_GRID_SIZE, check_grid_size
+
 _FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
 _IMAGE_SUFFIXES = (".png", ".bmp", ".gif", ".pgm", ".ppm", ".tif", ".tiff", ".jpg", ".jpeg")
 
@@ -65,7 +67,13 @@ def cluttered_map(grid_size: int, density: float, rng: np.random.Generator) -> n
 
 
 def _read_text_map(path: Path) -> np.ndarray:
-    lines = [line.rstrip("\n\r") for line in path.read_text().splitlines()]
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(
+            f"obstacles: cannot read map file {path} as text of '.'/'#' ({error})"
+        ) from None
+    lines = [line.rstrip("\n\r") for line in text.splitlines()]
     lines = [line for line in lines if line.strip()]
     if not lines:
         raise ValueError(f"obstacles: map file {path} is empty")
@@ -78,6 +86,7 @@ def _read_text_map(path: Path) -> np.ndarray:
     widths = {len(line) for line in lines}
     if len(widths) != 1:
         raise ValueError(f"obstacles: map file {path} has lines of different lengths {widths}")
+    check_grid_size(f"obstacles: map file {path}", max(len(lines), *widths))
     grid = np.array([[ch == "#" for ch in line] for line in lines], dtype=bool)
     return grid[::-1]
 
@@ -85,10 +94,22 @@ def _read_text_map(path: Path) -> np.ndarray:
 def _read_image_map(path: Path) -> np.ndarray:
     from PIL import Image
 
-    with Image.open(path) as image:
-        gray = np.asarray(image.convert("L"), dtype=np.uint8)
+    try:
+        with Image.open(path) as image:
+            size = max(image.size)  # from the header: a huge image is refused undecoded
+            if size <= MAX_GRID_SIZE:
+                gray = np.asarray(image.convert("L"), dtype=np.uint8)
+                transparent = np.zeros(gray.shape, dtype=bool)
+                if "A" in image.getbands() or "transparency" in image.info:
+                    transparent = np.asarray(image.convert("RGBA"))[..., 3] == 0
+    except (OSError, SyntaxError, ValueError, Image.DecompressionBombError) as error:
+        # PIL's UnidentifiedImageError is an OSError; a truncated file can raise others.
+        raise ValueError(f"obstacles: cannot read map image {path} ({error})") from None
+    check_grid_size(f"obstacles: map image {path}", size)
     # Dark pixels are obstacles: the convention of occupancy-grid images (ROS map_server).
-    return (gray < 128)[::-1]
+    # Fully transparent pixels are free whatever their colour: an RGBA map drawn on a
+    # transparent background (stored as black, alpha 0) would otherwise be all obstacle.
+    return ((gray < 128) & ~transparent)[::-1]
 
 
 def load_user_map(obstacles: Any) -> np.ndarray:
@@ -98,13 +119,16 @@ def load_user_map(obstacles: Any) -> np.ndarray:
     ----------
     obstacles : array_like or path
         A boolean array indexed ``[row, col]`` (row 0 = south), or the path of a ``.txt``
-        file of ``.``/``#`` or of a black-and-white image, both drawn north up.
+        file (UTF-8) of ``.``/``#`` or of a black-and-white image, both drawn north up.
+        In an image, pixels darker than 128 (of 255, in grey) are obstacles, except fully
+        transparent pixels (alpha 0), which are free.
 
     Raises
     ------
     ValueError
-        If the file is missing or unreadable, the grid is not square or smaller than 2x2,
-        or it has no free cell.
+        Naming ``obstacles`` (and the path): if the file is missing or cannot be read as
+        a map, the grid is not square, smaller than 2x2 or larger than 316x316, or it has
+        no free cell.
     """
     if isinstance(obstacles, (str, os.PathLike)):
         path = Path(obstacles)

@@ -10,14 +10,49 @@ import scipy.sparse as sp
 from sb3_satgraph.world.graph import LatticeGraph
 
 
-def _stencil(sensor_range: float, resolution: float) -> np.ndarray:
-    """Cell offsets ``(dr, dc)`` within ``sensor_range`` metres, the centre included."""
-    reach = int(math.floor(sensor_range / resolution))
+def _reach(sensor_range: float, resolution: float, grid_size: int) -> int:
+    """Lattice steps of the field of view's radius, clipped to ``grid_size - 1``.
+
+    No offset longer than ``grid_size - 1`` lands inside the map, so the clip changes no
+    field of view; it keeps a huge range (or a tiny resolution) from sizing the stencil.
+    """
+    ratio = sensor_range / resolution  # may be inf for extreme but finite inputs
+    return grid_size - 1 if ratio >= grid_size - 1 else int(math.floor(ratio))
+
+
+def _stencil(sensor_range: float, resolution: float, grid_size: int) -> np.ndarray:
+    """Cell offsets ``(dr, dc)`` within ``sensor_range`` metres, the centre included,
+    that can land inside a ``grid_size`` map."""
+    reach = _reach(sensor_range, resolution, grid_size)
     d = np.arange(-reach, reach + 1)
     dr, dc = np.meshgrid(d, d, indexing="ij")
     dist = np.hypot(dr, dc) * resolution
     keep = dist <= sensor_range + 1e-9
     return np.stack([dr[keep], dc[keep]], axis=1)
+
+
+def stencil_size(sensor_range: float, resolution: float, grid_size: int) -> int:
+    """Nodes of the largest field of view on a ``grid_size`` map (no obstacles).
+
+    Counted row by row, without building the stencil, so that
+    :class:`~sb3_satgraph.world.WorldConfig` can bound it before anything is allocated.
+    """
+    reach = _reach(sensor_range, resolution, grid_size)
+    dr = np.arange(-reach, reach + 1, dtype=np.float64)
+    # Per row offset dr: the columns dc with hypot(dr, dc) * resolution <= range, as in
+    # _stencil (same tolerance); checked exactly at the boundary column.
+    total = 0
+    limit = sensor_range + 1e-9
+    radius = min(limit / resolution, reach + 1.0)  # no overflow when squared
+    for row in dr:
+        width = int(math.floor(math.sqrt(max(radius * radius - row * row, 0.0))))
+        width = min(width, reach)
+        while width >= 0 and math.hypot(row, width) * resolution > limit:
+            width -= 1
+        while width < reach and math.hypot(row, width + 1) * resolution <= limit:
+            width += 1
+        total += 2 * width + 1 if width >= 0 else 0
+    return total
 
 
 def _cells_crossed(offset: np.ndarray) -> list[list[tuple[int, int]]]:
@@ -53,7 +88,7 @@ def field_of_view(
     g = graph.grid_size
     rows: list[np.ndarray] = []
     cols: list[np.ndarray] = []
-    for offset in _stencil(sensor_range, graph.resolution):
+    for offset in _stencil(sensor_range, graph.resolution, g):
         cells = graph.cells + offset
         inside = ((cells >= 0) & (cells < g)).all(axis=1)
         src = np.flatnonzero(inside)

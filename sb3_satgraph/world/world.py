@@ -12,7 +12,7 @@ import numpy as np
 
 from sb3_satgraph.world import model
 from sb3_satgraph.world.config import WorldConfig
-from sb3_satgraph.world.graph import LatticeGraph
+from sb3_satgraph.world.graph import Action, LatticeGraph
 from sb3_satgraph.world.maps import cluttered_map, empty_map, largest_free_component
 from sb3_satgraph.world.sensing import field_of_view
 
@@ -107,7 +107,7 @@ class SearchTrackWorld:
         self.search_init = cfg.search_init
         if cfg.search_init == "mixed":
             self.search_init = ("sparse", "dense")[int(scenario.integers(2))]
-        if cfg.task == "track":
+        if not cfg.has_search:
             # Every target is known: no undiscovered target can be anywhere.
             self.search_entropy = np.zeros(n)
         elif self.search_init == "dense":
@@ -119,7 +119,7 @@ class SearchTrackWorld:
         self.targets = self._target_rng.integers(n, size=m).astype(np.int64)
         self.beliefs = np.zeros((m, n))
         self.known = np.zeros(m, dtype=bool)
-        if cfg.task == "track":
+        if not cfg.has_search:
             self.known[:] = True
             self.beliefs[np.arange(m), self.targets] = 1.0
         self.t = 0
@@ -135,8 +135,9 @@ class SearchTrackWorld:
         self.search_entropy_total = float(self.search_entropy.sum())
 
     # ------------------------------------------------------------------------------ step
-    def step(self, action: int) -> StepResult:
-        """Advance one robot move, in the order of MODEL.md 2."""
+    def step(self, action: int | Action) -> StepResult:
+        """Advance one robot move (an :class:`~sb3_satgraph.world.graph.Action`), in the
+        order of MODEL.md 2."""
         cfg = self.config
         search_before = self.search_entropy_total
         track_before = self.track_entropy_total
@@ -153,11 +154,11 @@ class SearchTrackWorld:
         self.search_entropy_total = float(self.search_entropy.sum())
 
         reward = 0.0
-        if cfg.task != "track":
+        if cfg.has_search:
             reward += cfg.w_search * (search_before - self.search_entropy_total)
-        if cfg.task != "search":
+        if cfg.has_track:
             reward += cfg.w_track * (track_before - self.track_entropy_total)
-        terminated = cfg.task == "search" and bool(self.search_entropy.max() < cfg.h_term)
+        terminated = not cfg.has_track and bool(self.search_entropy.max() < cfg.h_term)
         truncated = not terminated and self.t >= cfg.max_steps
         return StepResult(reward * cfg.reward_scale, terminated, truncated, bool(invalid))
 
@@ -167,7 +168,7 @@ class SearchTrackWorld:
         self.targets = np.where(
             moving, self.graph.move(self.targets, np.maximum(draws - 1, 0)), self.targets
         )
-        if self.config.task != "track":
+        if self.config.has_search:
             self.search_entropy = model.diffuse_search_map(
                 self.search_entropy, self.graph.mean_adjacency, self.config.diffusion_coef
             )
@@ -237,10 +238,10 @@ class SearchTrackWorld:
         channel both read this.
         """
         gain = np.zeros(self.graph.num_nodes)
-        if self.config.task != "track" and w_search:
+        if self.config.has_search and w_search:
             gain += w_search * (self._fov.astype(np.float64) @ self.search_entropy)
         known = np.flatnonzero(self.known)
-        if self.config.task != "search" and w_track and len(known):
+        if self.config.has_track and w_track and len(known):
             after = model.expected_entropy_after_sensing(
                 self.beliefs[known], self._fov, self.config.p_detect
             )
