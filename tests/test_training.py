@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -112,7 +113,9 @@ def test_default_config_and_resume_arguments(tmp_path):
         default_config("dqn")
     with pytest.raises(ValueError, match="no checkpoint"):
         build_zoo_argv(["--env", "SATGraph-SAT-v0", "--resume", str(tmp_path)])
-    (tmp_path / "rl_model_1000_steps.zip").write_bytes(b"")
+    # A valid SB3 save is a zip with a `data` entry (0-byte ones are skipped as damaged).
+    with zipfile.ZipFile(tmp_path / "rl_model_1000_steps.zip", "w") as archive:
+        archive.writestr("data", "{}")
     argv = build_zoo_argv(["--env", "SATGraph-SAT-v0", "--resume", str(tmp_path)])
     assert argv[argv.index("-n") + 1] == str(3_000_000 - 1000)  # the config's 3e6 budget
     assert argv[argv.index("-i") + 1].endswith("rl_model_1000_steps.zip")

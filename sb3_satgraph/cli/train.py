@@ -8,25 +8,61 @@ for fine-tuning a model from ``satgraph-imitate`` with ``-i``).
 One option of ours:
 
 ``--resume RUN_FOLDER``
-    Continue an interrupted run from its newest ``rl_model_<steps>_steps.zip`` checkpoint
-    (written with ``--save-freq``) for the steps still missing from ``-n`` (or the
-    config's ``n_timesteps``), counting on from the checkpoint's step.
+    Continue an interrupted run from its newest valid ``rl_model_<steps>_steps.zip``
+    checkpoint (written with ``--save-freq``; damaged ones, e.g. of a run killed during a
+    save, are skipped with a note) for the steps still missing from ``-n`` (or the
+    config's ``n_timesteps``), counting on from the checkpoint's step. The run must be of
+    the same ``--env``.
+
+Mistakes in the options (an unknown ``-params`` key, a value that is not a Python
+literal, one that the algorithm rejects, a missing config or checkpoint) end with one
+``satgraph-train: error: ...`` line and exit status 2; Ctrl-C ends with a line saying how
+to resume.
 """
 
 from __future__ import annotations
 
+import inspect
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import yaml
 
 from sb3_satgraph.training.zoo import (
+    check_resume_env,
     continue_step_count,
     default_config,
     latest_checkpoint,
     register_with_zoo,
     resolve_config,
 )
+
+PROG = "satgraph-train"
+#: Hyperparameter keys rl-zoo reads itself (the others go to the algorithm's constructor).
+ZOO_KEYS = frozenset(
+    {
+        "n_envs",
+        "n_timesteps",
+        "policy",
+        "normalize",
+        "env_wrapper",
+        "vec_env_wrapper",
+        "frame_stack",
+        "callback",
+        "monitor_kwargs",
+        "env_kwargs",
+        "noise_type",
+        "noise_std",
+    }
+)
+#: rl-zoo options whose values are ``key:value`` items evaluated as Python.
+_DICT_OPTIONS = ("-params", "--hyperparams", "--env-kwargs", "--eval-env-kwargs")
+
+
+class UsageError(ValueError):
+    """A mistake in the command line, reported as one ``prog: error:`` line."""
 
 
 def _option(argv: list[str], *names: str) -> str | None:
@@ -51,10 +87,83 @@ def _drop_option(argv: list[str], *names: str) -> list[str]:
     return out
 
 
+def _items(argv: list[str], *names: str) -> list[str]:
+    """The ``key:value`` items of every ``nargs="+"`` option in ``names``."""
+    items: list[str] = []
+    taking = False
+    for arg in argv:
+        if arg in names:
+            taking = True
+        elif taking and arg.startswith("-") and ":" not in arg:
+            taking = False
+        elif taking:
+            items.append(arg)
+    return items
+
+
+def _resume_folder(argv: list[str]) -> str | None:
+    """The value of ``--resume``; a bare ``--resume`` is an error, not a fresh run."""
+    for i, arg in enumerate(argv):
+        if arg == "--resume":
+            value = argv[i + 1] if i + 1 < len(argv) else ""
+            if not value or value.startswith("-"):
+                raise UsageError("--resume needs the run folder, e.g. logs/ppo/SATGraph-SAT-v0_1")
+            return value
+        if arg.startswith("--resume="):
+            value = arg.split("=", 1)[1]
+            if not value:
+                raise UsageError("--resume needs the run folder, e.g. logs/ppo/SATGraph-SAT-v0_1")
+            return value
+    return None
+
+
+def check_hyperparams(argv: list[str]) -> None:
+    """Check ``-params`` / ``--env-kwargs`` items before rl-zoo evaluates them.
+
+    rl-zoo ``eval`` s every value (a ``NameError`` traceback for ``learning_rate:abc``)
+    and passes unknown ``-params`` keys to the algorithm (a ``TypeError`` once the envs
+    are built). Here each value must evaluate as rl-zoo would evaluate it and each
+    ``-params`` key must be an argument of the algorithm or a key rl-zoo reads.
+
+    Raises
+    ------
+    UsageError
+        Naming the item.
+    """
+    import rl_zoo3.utils
+
+    namespace = vars(rl_zoo3.utils)
+    for item in _items(argv, *_DICT_OPTIONS):
+        key, sep, value = item.partition(":")
+        if not sep or not key:
+            raise UsageError(f"expected key:value, got {item!r}")
+        try:
+            eval(value, dict(namespace))  # rl-zoo's own StoreDict does exactly this
+        except Exception as error:  # any failure to evaluate is the user's
+            raise UsageError(
+                f"{item!r}: the value is not a Python expression rl-zoo can evaluate "
+                f"({type(error).__name__}: {error}); quote strings, e.g. {key}:\"'text'\""
+            ) from None
+    algo_name = _option(argv, "--algo") or "ppo"
+    algo = rl_zoo3.utils.ALGOS.get(algo_name)
+    if algo is None:
+        return  # rl-zoo's argparse reports the unknown --algo
+    arguments = inspect.signature(algo.__init__).parameters
+    known = {name for name in arguments if not name.startswith("_")} - {"self", "env"}
+    known |= ZOO_KEYS
+    for item in _items(argv, "-params", "--hyperparams"):
+        key = item.partition(":")[0]
+        if key not in known:
+            raise UsageError(
+                f"-params: unknown hyperparameter {key!r} of {algo_name}; known: "
+                f"{', '.join(sorted(known))}"
+            )
+
+
 def build_zoo_argv(argv: list[str]) -> list[str]:
     """rl-zoo's command line for ours: default config, and ``--resume`` resolved."""
     argv = list(argv)
-    resume = _option(argv, "--resume")
+    resume = _resume_folder(argv)
     argv = _drop_option(argv, "--resume")
     algo = _option(argv, "--algo") or "ppo"
     conf = _option(argv, "--conf-file", "-conf", "--conf")
@@ -66,10 +175,11 @@ def build_zoo_argv(argv: list[str]) -> list[str]:
         conf = str(resolve_config(conf))
         argv = _drop_option(argv, "--conf-file", "-conf", "--conf") + ["--conf-file", conf]
     if resume is not None:
+        env_id = _option(argv, "--env") or "CartPole-v1"
+        check_resume_env(resume, env_id)
         checkpoint, done = latest_checkpoint(resume)
         total = _option(argv, "-n", "--n-timesteps")
         if total is None:
-            env_id = _option(argv, "--env") or "CartPole-v1"
             with open(conf) as f:
                 config = yaml.load(f, Loader=yaml.UnsafeLoader)
             if env_id not in config:
@@ -85,13 +195,92 @@ def build_zoo_argv(argv: list[str]) -> list[str]:
     return argv
 
 
-def main(argv: list[str] | None = None) -> None:
-    zoo_argv = build_zoo_argv(sys.argv[1:] if argv is None else argv)
-    register_with_zoo()
-    from rl_zoo3.train import train
+def _watch_zoo(state: dict[str, Any]) -> Callable[[], None]:
+    """Note in ``state`` when rl-zoo's setup is done and whether training was interrupted.
 
-    sys.argv = ["satgraph-train", *zoo_argv]
-    train()
+    Errors before the model exists (options, env kwargs, hyperparameters the algorithm
+    rejects) are the user's; after it, they are not turned into one-line errors. rl-zoo
+    catches Ctrl-C during ``learn`` and saves the model; the note makes ``main`` say how
+    to resume. Returns the function that puts rl-zoo's methods back.
+    """
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    setup, learn = ExperimentManager.setup_experiment, ExperimentManager.learn
+
+    def setup_experiment(self: Any) -> Any:
+        result = setup(self)
+        state["setup_done"], state["save_path"] = True, self.save_path
+        return result
+
+    def learn_noting(self: Any, model: Any) -> None:
+        algo = type(model)
+        plain = algo.learn
+
+        def learn_on(agent: Any, *args: Any, **kwargs: Any) -> Any:
+            try:
+                return plain(agent, *args, **kwargs)
+            except KeyboardInterrupt:
+                state["interrupted_at"] = agent.num_timesteps
+                raise
+
+        algo.learn = learn_on
+        try:
+            return learn(self, model)
+        finally:
+            algo.learn = plain
+
+    ExperimentManager.setup_experiment = setup_experiment
+    ExperimentManager.learn = learn_noting
+
+    def restore() -> None:
+        ExperimentManager.setup_experiment, ExperimentManager.learn = setup, learn
+
+    return restore
+
+
+def _resume_hint(state: dict[str, Any]) -> str:
+    folder = state.get("save_path")
+    where = folder if folder else "<run folder, e.g. logs/ppo/SATGraph-SAT-v0_1>"
+    return (
+        f"to continue, run the same command with --resume {where} (it resumes from the "
+        "newest rl_model_<steps>_steps.zip checkpoint, written with --save-freq)"
+    )
+
+
+def _nothing() -> None:
+    pass
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    state: dict[str, Any] = {"setup_done": False}
+    restore: Callable[[], None] = _nothing
+    try:
+        zoo_argv = build_zoo_argv(argv)
+        register_with_zoo()
+        check_hyperparams(zoo_argv)
+        from rl_zoo3.train import train
+
+        restore = _watch_zoo(state)
+        sys.argv = [PROG, *zoo_argv]
+        train()
+    except KeyboardInterrupt:
+        print(f"\n{PROG}: interrupted; {_resume_hint(state)}", file=sys.stderr)
+        sys.exit(130)
+    except (ValueError, KeyError, TypeError, AssertionError, NameError, SyntaxError) as error:
+        if state["setup_done"]:
+            raise  # during training: not a mistake in the command line
+        message = str(error).strip().splitlines()
+        print(f"{PROG}: error: {message[0] if message else type(error).__name__}", file=sys.stderr)
+        sys.exit(2)
+    finally:
+        restore()
+    if "interrupted_at" in state:
+        print(
+            f"{PROG}: interrupted at step {state['interrupted_at']}; the model so far is "
+            f"saved in {state['save_path']}; {_resume_hint(state)}",
+            file=sys.stderr,
+        )
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -42,13 +43,62 @@ def resolve_config(conf: str) -> Path:
     raise ValueError(f"--conf-file {conf!r}: no such file")
 
 
-def _sample_graph_ppo_params(trial, n_actions: int, n_envs: int, additional_args: dict) -> dict:
-    """rl-zoo's PPO search space with the graph policy's width in place of ``net_arch``."""
-    from rl_zoo3.hyperparams_opt import sample_ppo_params
+#: Graph networks the Optuna sampler chooses from (``policy_kwargs["gnn"]``).
+SAMPLED_GNNS = ("hetero", "gcn", "static_attention")
+SAMPLED_HIDDEN_DIMS = (32, 64, 128)
 
-    params = sample_ppo_params(trial, n_actions, n_envs, additional_args)
-    params["policy_kwargs"] = {"hidden_dim": trial.suggest_categorical("hidden_dim", [32, 64, 128])}
-    return params
+
+def _sample_graph_ppo_params(trial, n_actions: int, n_envs: int, additional_args: dict) -> dict:
+    """rl-zoo's PPO search space, with the graph network's ``gnn`` and width in place of
+    the MLP's ``net_arch`` and ``activation_fn``.
+
+    The graph policy has no MLP, so rl-zoo's own sampler would search two dimensions that
+    change nothing; this one draws the same ranges for the other hyperparameters
+    (``rl_zoo3.hyperparams_opt.sample_ppo_params``) and never suggests those two, so they
+    are absent from the trial's reported parameters.
+    """
+    batch_size_pow = trial.suggest_int("batch_size_pow", 2, 10)
+    n_steps_pow = trial.suggest_int("n_steps_pow", 5, 12)
+    one_minus_gamma = trial.suggest_float("one_minus_gamma", 0.0001, 0.03, log=True)
+    one_minus_gae_lambda = trial.suggest_float("one_minus_gae_lambda", 0.0001, 0.1, log=True)
+    learning_rate = trial.suggest_float("learning_rate", 1e-5, 0.002, log=True)
+    ent_coef = trial.suggest_float("ent_coef", 0.00000001, 0.1, log=True)
+    clip_range = trial.suggest_categorical("clip_range", [0.1, 0.2, 0.3, 0.4])
+    n_epochs = trial.suggest_categorical("n_epochs", [1, 5, 10, 20])
+    max_grad_norm = trial.suggest_float("max_grad_norm", 0.3, 2)
+    gnn = trial.suggest_categorical("gnn", list(SAMPLED_GNNS))
+    hidden_dim = trial.suggest_categorical("hidden_dim", list(SAMPLED_HIDDEN_DIMS))
+    # As rl-zoo does: show the values, not their encodings, in the study.
+    trial.set_user_attr("gamma", 1 - one_minus_gamma)
+    trial.set_user_attr("n_steps", 2**n_steps_pow)
+    trial.set_user_attr("batch_size", 2**batch_size_pow)
+    return _convert_graph_ppo_params(
+        {
+            "batch_size_pow": batch_size_pow,
+            "n_steps_pow": n_steps_pow,
+            "one_minus_gamma": one_minus_gamma,
+            "one_minus_gae_lambda": one_minus_gae_lambda,
+            "learning_rate": learning_rate,
+            "ent_coef": ent_coef,
+            "clip_range": clip_range,
+            "n_epochs": n_epochs,
+            "max_grad_norm": max_grad_norm,
+            "gnn": gnn,
+            "hidden_dim": hidden_dim,
+        }
+    )
+
+
+def _convert_graph_ppo_params(sampled: dict[str, Any]) -> dict[str, Any]:
+    """A trial's parameters -> PPO keyword arguments (rl-zoo's converter for our space,
+    used by ``--storage ... --trial-id`` too)."""
+    params = dict(sampled)
+    policy_kwargs = {"gnn": params.pop("gnn"), "hidden_dim": params.pop("hidden_dim")}
+    params["gamma"] = 1 - params.pop("one_minus_gamma")
+    params["gae_lambda"] = 1 - params.pop("one_minus_gae_lambda")
+    for name in ("batch_size", "n_steps"):
+        params[name] = 2 ** params.pop(f"{name}_pow")
+    return {"policy_kwargs": policy_kwargs, **params}
 
 
 def register_with_zoo() -> None:
@@ -66,37 +116,79 @@ def register_with_zoo() -> None:
         algo.policy_aliases["SATGraphPolicy"] = SATGraphPolicy
     MaskablePPO.policy_aliases["SATGraphPolicy"] = MaskableSATGraphPolicy
     # rl-zoo's PPO sampler draws an MLP `net_arch`, which the graph policy has no use for.
-    hyperparams_opt.HYPERPARAMS_SAMPLER["ppo"] = _sample_graph_ppo_params
-    hyperparams_opt.HYPERPARAMS_SAMPLER["ppo_mask"] = _sample_graph_ppo_params
-    hyperparams_opt.HYPERPARAMS_CONVERTER.setdefault(
-        "ppo_mask", hyperparams_opt.HYPERPARAMS_CONVERTER["ppo"]
-    )
+    for algo_name in ("ppo", "ppo_mask"):
+        hyperparams_opt.HYPERPARAMS_SAMPLER[algo_name] = _sample_graph_ppo_params
+        hyperparams_opt.HYPERPARAMS_CONVERTER[algo_name] = _convert_graph_ppo_params
 
 
 _CHECKPOINT = re.compile(r"rl_model_(\d+)_steps\.zip$")
+_RUN_FOLDER = re.compile(r"^(?P<env>.+)_(?P<run>\d+)$")
+
+
+def _is_valid_checkpoint(path: Path) -> bool:
+    """Whether ``path`` is a readable SB3 save (a zip with its ``data`` entry).
+
+    A run killed while SB3 writes a checkpoint leaves a 0-byte or truncated file.
+    """
+    if not zipfile.is_zipfile(path):
+        return False
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return "data" in archive.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
 
 
 def latest_checkpoint(run_folder: str | Path) -> tuple[Path, int]:
-    """The newest ``rl_model_<steps>_steps.zip`` of an rl-zoo run folder and its steps.
+    """The newest valid ``rl_model_<steps>_steps.zip`` of an rl-zoo run folder and its steps.
+
+    Damaged checkpoints (0-byte or not a zip: a run killed during a save) are skipped,
+    each named in a note on stderr.
 
     Raises
     ------
     ValueError
-        If the folder holds no checkpoint.
+        If the folder does not exist or holds no valid checkpoint.
     """
     folder = Path(run_folder)
+    if not folder.is_dir():
+        raise ValueError(f"--resume: {folder} is not a folder (pass the run folder)")
     found = []
     for path in folder.glob("rl_model_*_steps.zip"):
         match = _CHECKPOINT.search(path.name)
         if match:
             found.append((int(match.group(1)), path))
-    if not found:
+    for steps, path in sorted(found, reverse=True):
+        if _is_valid_checkpoint(path):
+            return path, steps
+        print(f"note: skipping damaged checkpoint {path} (not a model zip)", file=sys.stderr)
+    raise ValueError(
+        f"--resume: no {'valid ' if found else ''}checkpoint rl_model_<steps>_steps.zip in "
+        f"{folder}; train with --save-freq to write checkpoints"
+    )
+
+
+def check_resume_env(run_folder: str | Path, env_id: str) -> None:
+    """Refuse to resume a run folder under another ``--env`` than the one it trained on.
+
+    rl-zoo names its run folders ``<env>_<n>``; a folder named after a registered env
+    other than ``env_id`` is refused (other folder names are not checked).
+
+    Raises
+    ------
+    ValueError
+        Naming both envs.
+    """
+    import gymnasium as gym
+
+    import sb3_satgraph  # noqa: F401  (registers the envs)
+
+    match = _RUN_FOLDER.match(Path(run_folder).resolve().name)
+    if match and match["env"] != env_id and match["env"] in gym.envs.registry:
         raise ValueError(
-            f"--resume: no checkpoint rl_model_<steps>_steps.zip in {folder}; train with "
-            "--save-freq to write checkpoints"
+            f"--resume: {run_folder} is a run of {match['env']}, not of --env {env_id}; "
+            f"pass --env {match['env']}"
         )
-    steps, path = max(found)
-    return path, steps
 
 
 def continue_step_count() -> None:
@@ -133,6 +225,8 @@ def continue_step_count() -> None:
 
 __all__ = [
     "EPISODE_INFO_KEYS",
+    "SAMPLED_GNNS",
+    "check_resume_env",
     "continue_step_count",
     "default_config",
     "resolve_config",
