@@ -5,6 +5,7 @@ from __future__ import annotations
 from PIL import Image
 
 from sb3_satgraph.cli.demo import main
+from sb3_satgraph.evaluation.animation import CAPTION_HEIGHT
 
 
 def test_demo_writes_summary_plots_and_gif(tmp_path, capsys):
@@ -15,4 +16,5 @@ def test_demo_writes_summary_plots_and_gif(tmp_path, capsys):
     gifs = list(tmp_path.glob("episode_*.gif"))
     assert len(gifs) == 1
     gif = Image.open(gifs[0])
-    assert gif.n_frames == 7 and gif.size == (15 * 16, 15 * 16)
+    # 32 pixels a cell and a caption strip below (step, entropies, targets found).
+    assert gif.n_frames == 7 and gif.size == (15 * 32, 15 * 32 + CAPTION_HEIGHT)

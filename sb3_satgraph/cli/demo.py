@@ -12,6 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from sb3_satgraph.cli import fail
 from sb3_satgraph.evaluation import evaluate
 from sb3_satgraph.evaluation.agents import check_agent, make_agent
 from sb3_satgraph.evaluation.animation import record_gif
@@ -30,7 +31,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=None)
     args = parser.parse_args(argv)
     if args.episodes < 1:
-        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+        fail(parser, f"--episodes must be >= 1, got {args.episodes}")
+    if args.steps is not None and args.steps < 1:
+        fail(parser, f"--steps must be >= 1, got {args.steps}")
+    if args.workers is not None and args.workers < 1:
+        fail(parser, f"--workers must be >= 1 (leave it out for all cores), got {args.workers}")
+    try:
+        return _run(args)
+    except ValueError as error:
+        fail(parser, str(error))
+    except KeyboardInterrupt:
+        parser.exit(
+            130,
+            f"\n{parser.prog}: interrupted; run the same command again to resume (the "
+            f"finished episodes in {args.out} are kept)\n",
+        )
+
+
+def _run(args: argparse.Namespace) -> int:
     agents = []
     for spec in DEMO_AGENTS:
         try:

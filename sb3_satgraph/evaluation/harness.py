@@ -19,7 +19,6 @@ from sb3_satgraph.evaluation.runner import (
     run_tasks,
 )
 from sb3_satgraph.evaluation.scenarios import Scenario, get_scenario
-from sb3_satgraph.world.config import WorldConfig
 
 
 @dataclass
@@ -37,7 +36,12 @@ class EvaluationResult:
 
 
 def resolve_agents(agents: list[str] | None, scenario: Scenario) -> tuple[list[str], list[str]]:
-    """Check agent names; default learned agents that do not ship are skipped."""
+    """Check agent names; default learned agents that do not ship are skipped.
+
+    ``None`` means the scenario's agents; an empty list is an error (not the default).
+    """
+    if agents is not None and not list(agents):
+        raise ValueError("agents: the list is empty; name at least one agent")
     if agents is None:
         chosen, skipped = [], []
         for spec in scenario.agents:
@@ -62,6 +66,58 @@ def reference_agent(agents: list[str], compare_to: str | None = None) -> str | N
     if compare_to not in agents:
         raise ValueError(f"compare_to {compare_to!r} is not among the agents: {', '.join(agents)}")
     return compare_to
+
+
+def check_point_options(options: dict[str, Any]) -> int:
+    """Build the env of a point once (validating every option); return its grid size."""
+    from sb3_satgraph.envs.satgraph_env import SATGraphEnv
+
+    env = SATGraphEnv(**options)
+    env.close()
+    return int(env.config.grid_size)
+
+
+def prepare_out(out: str | Path) -> Path:
+    """Create the output folder; a mistake (a file in the way, no permission) is a
+    ``ValueError`` naming ``out``."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out: {out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ValueError(f"out: cannot create the folder {out} ({error.strerror})") from None
+    return out
+
+
+#: Seconds to wait for a Ray cluster's head to accept a connection.
+RAY_CONNECT_TIMEOUT_S = 5.0
+
+
+def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """Fail fast if nothing listens at a Ray ``address`` (``host:port`` or
+    ``ray://host:port``; ``auto`` and ``local`` are left to Ray).
+
+    ``ray.init`` retries a dead address for minutes; one TCP connection with a timeout
+    tells at once.
+    """
+    import socket
+
+    text = address.strip()
+    if text in ("auto", "local"):
+        return
+    host, sep, port = text.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise ValueError(f"address must be host:port or ray://host:port, got {address!r}")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as error:
+        raise ValueError(
+            f"address: no Ray cluster answers at {address} within {timeout:g} s "
+            f"({error.strerror or error}); start one with `ray start --head` or leave out "
+            "--address for a local Ray"
+        ) from None
 
 
 def evaluate(
@@ -94,11 +150,12 @@ def evaluate(
     seed : int
         Base seed; episode ``i`` of a point gets the same seed for every agent.
     out : path
-        Output folder; episodes already there are reused (resume).
+        Output folder (created with its parents); episodes already there are reused
+        when they were run with the same settings (resume), run again otherwise.
     overrides : dict, optional
         Env options replacing the scenario's (``--set key=value``), e.g. ``max_steps``.
     workers : int, optional
-        Local worker processes (default: all cores).
+        Local worker processes, >= 1 (default: all cores).
     batch_size : int
         Episodes of a learned agent played in lockstep with one batched policy call per
         step (1: one by one); the results do not depend on it.
@@ -115,11 +172,16 @@ def evaluate(
     episodes = scenario.episodes if episodes is None else int(episodes)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if workers is not None and int(workers) < 1:
+        raise ValueError(f"workers must be >= 1 (leave it out for all cores), got {workers}")
     points = scenario.points(overrides)
-    for _, options in points:
-        WorldConfig(**{k: v for k, v in options.items() if k not in ("max_nodes", "max_edges")})
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    # One env per point, before anything runs: a bad option (max_nodes too small for the
+    # map, a map file, a bound) fails here, not inside a worker behind the progress bar.
+    grid_sizes = {check_point_options(options) for _, options in points}
+    description = scenario.describe(overrides, grid_sizes)
+    out = prepare_out(out)
+    if backend == "ray" and address:
+        check_ray_address(address)
     members = {spec: check_agent(spec) for spec in agents}
     tasks = [
         EpisodeTask(spec, member, label, _freeze(options), i, episode_seed(seed, label, i))
@@ -132,7 +194,7 @@ def evaluate(
         json.dumps(
             {
                 "scenario": scenario.name,
-                "description": scenario.description,
+                "description": description,
                 "agents": agents,
                 "episodes": episodes,
                 "seed": seed,
@@ -176,7 +238,7 @@ def evaluate(
     table.to_csv(out / "episodes.csv", index=False)
     summary.to_csv(out / "summary.csv", index=False)
     header = (
-        f"# {scenario.name}\n\n{scenario.description}. {episodes} episodes per agent and "
+        f"# {scenario.name}\n\n{description}. {episodes} episodes per agent and "
         f"point, base seed {seed}.\n\n"
     )
     (out / "summary.md").write_text(header + report.markdown(summary, paired))

@@ -257,6 +257,8 @@ def run_tasks(
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers must be >= 1 (None: all cores), got {workers}")
     model_hashes: dict[tuple[str, int], str] = {}
     keys = {t: episode_key(t, model_hashes) for t in tasks}
     todo = [t for t in tasks if stored_key(t.file(root)) != keys[t]]

@@ -7,6 +7,7 @@ the values gives its *points*), and names the plots and tables that report it.
 from __future__ import annotations
 
 import itertools
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,6 +45,20 @@ class Scenario:
     plots: tuple[str, ...] = ()
     agents: tuple[str, ...] = BASELINE_AGENTS
     episodes: int = 50
+
+    def describe(
+        self, overrides: dict[str, Any] | None = None, grid_sizes: set[int] | None = None
+    ) -> str:
+        """The description as run: the lattice size of the maps actually used
+        (``grid_sizes``, e.g. from ``--set grid_size=7``) in place of the scenario's, and
+        the overrides named."""
+        text = self.description
+        if grid_sizes and len(grid_sizes) == 1:
+            size = next(iter(grid_sizes))
+            text = re.sub(r"\b\d+x\d+\b", f"{size}x{size}", text)
+        if overrides:
+            text += " (with " + ", ".join(f"{k}={v}" for k, v in overrides.items()) + ")"
+        return text
 
     def points(self, overrides: dict[str, Any] | None = None) -> list[tuple[str, dict[str, Any]]]:
         """``(label, env options)`` of every point, with ``overrides`` applied last."""
