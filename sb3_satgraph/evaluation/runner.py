@@ -18,8 +18,12 @@ import hashlib
 import json
 import os
 import re
+import signal
+import threading
 import zipfile
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -209,12 +213,37 @@ def _run_local(units: list[tuple], root: Path, workers: int, progress: bool, key
             bar.update(len(unit))
     else:
         # spawn: safe with torch's thread pools, whatever the parent has done.
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(run_unit, unit): unit for unit in units}
-            for future in as_completed(futures):
-                _save_unit(futures[future], future.result(), root, keys)
-                bar.update(len(futures[future]))
+        context = get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+            with _children_ignore_ctrl_c():
+                futures = {pool.submit(run_unit, unit): unit for unit in units}
+            try:
+                for future in as_completed(futures):
+                    _save_unit(futures[future], future.result(), root, keys)
+                    bar.update(len(futures[future]))
+            except KeyboardInterrupt:
+                # The workers ignore Ctrl-C: stop them now, not after their current
+                # episodes (the finished ones are saved; a rerun resumes from them).
+                for child in context.active_children():
+                    child.terminate()
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
     bar.close()
+
+
+@contextmanager
+def _children_ignore_ctrl_c() -> Iterator[None]:
+    """Start worker processes with SIGINT ignored (they inherit it and Python then leaves
+    it ignored), so that Ctrl-C interrupts only this process: no worker prints a
+    ``KeyboardInterrupt`` traceback."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _run_ray(
