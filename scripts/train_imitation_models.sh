@@ -12,7 +12,7 @@ SUFFIX=$([ "$SEED" = 1 ] && echo "" || echo "-seed$SEED")
 PY=.venv/bin/python
 T="$PY scripts/train_pretrained.py --recipe imitation --expert greedy --seed $SEED"
 $T --task sat    --rounds 5 --steps-per-round 8000 --steps 160000 ${VARIANT:+--variant $VARIANT}
-$T --task track  --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 120000 ${VARIANT:+--variant $VARIANT}
-$T --task search --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 120000 ${VARIANT:+--variant $VARIANT}
-$T --task sat    --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 120000 --w-search 0.5 --w-track 3.0 \
+$T --task track  --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 80000 ${VARIANT:+--variant $VARIANT}
+$T --task search --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 80000 ${VARIANT:+--variant $VARIANT}
+$T --task sat    --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 80000 --w-search 0.5 --w-track 3.0 \
     --variant "track3$SUFFIX"

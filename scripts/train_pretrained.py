@@ -148,14 +148,19 @@ def main() -> None:
             "wall_clock_s": round(sum(r["wall_clock_s"] for r in rounds), 1),
         }
     checkpoints = list((log_root / "ppo").glob(f"{env_id}_*/rl_model_*_steps.zip"))
-    if checkpoints:  # resume the run folder holding the newest checkpoint
-        newest = max(checkpoints, key=lambda p: int(p.stem.split("_")[2]))
-        command += ["--resume", str(newest.parent)]
-    elif args.recipe == "imitation":
-        command += ["-i", str(cloned)]
-    start = time.time()
-    subprocess.run(command, check=True, cwd=ROOT)
-    wall += time.time() - start
+    finals = list((log_root / "ppo").glob(f"{env_id}_*/{env_id}.zip"))
+    newest_steps = max((int(p.stem.split("_")[2]) for p in checkpoints), default=0)
+    if finals and newest_steps >= args.steps:
+        print(f"{name}: trained to {newest_steps} steps already; exporting")
+    else:
+        if checkpoints:  # resume the run folder holding the newest checkpoint
+            newest = max(checkpoints, key=lambda p: int(p.stem.split("_")[2]))
+            command += ["--resume", str(newest.parent)]
+        elif args.recipe == "imitation":
+            command += ["-i", str(cloned)]
+        start = time.time()
+        subprocess.run(command, check=True, cwd=ROOT)
+        wall += time.time() - start
 
     # rl-zoo saves the final model in the newest run folder of this env.
     final = max(
