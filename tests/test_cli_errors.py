@@ -3,8 +3,14 @@ line and exit status 2; Ctrl-C in a line saying how to resume."""
 
 from __future__ import annotations
 
+import os
+import signal
 import socket
+import subprocess
+import sys
+import time
 import zipfile
+from pathlib import Path
 
 import pytest
 
@@ -189,3 +195,26 @@ def test_optuna_sampler_draws_gnn_not_mlp_dimensions():
         drawn.add(trial.params["gnn"])
         study.tell(trial, 0.0)
     assert drawn == set(SAMPLED_GNNS)
+
+
+def test_ctrl_c_with_worker_processes_prints_no_traceback(tmp_path):
+    # A real SIGINT to the whole process group, as a terminal's Ctrl-C sends it.
+    command = [str(Path(sys.executable).parent / "satgraph-eval"), "--scenario", "demo"]
+    command += ["--agents", "random", "--episodes", "400", "--workers", "2", "--no-plots"]
+    command += ["--set", "grid_size=7", "--set", "max_steps=200", "--out", str(tmp_path)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(
+        command, start_new_session=True, stderr=subprocess.PIPE, text=True, env=env
+    )
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob("episodes/*/*/*.npz")) and time.monotonic() < deadline:
+        time.sleep(0.2)  # until the workers are running episodes
+    os.killpg(process.pid, signal.SIGINT)
+    start = time.monotonic()
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 130
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-2000:]
+    assert "run the same command again to resume" in err
+    # At once (1 s here): the workers are stopped, not left to finish their episodes or
+    # to catch the signal themselves (3 to 10 s before).
+    assert time.monotonic() - start < 3.0
