@@ -26,6 +26,7 @@ def main() -> None:
     torch.set_num_threads(1)  # as the harness's workers
     options = dict(task="sat", grid_size=15, obstacles="cluttered", num_targets=10)
     agent = make_agent("hetero:sat")
+    options.update(agent.env_options)  # the model's observation channels
     seeds = list(range(args.episodes))
 
     env = SATGraphEnv(**options)

@@ -17,9 +17,11 @@ from pathlib import Path
 
 import pandas as pd
 
+from sb3_satgraph.evaluation.agents import is_learned, learned_model_paths
 from sb3_satgraph.evaluation.experiments import run_experiment
 from sb3_satgraph.evaluation.harness import reference_agent
 from sb3_satgraph.evaluation.report import markdown, paired_table
+from sb3_satgraph.evaluation.runner import file_hash
 from sb3_satgraph.evaluation.scenarios import get_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,6 +70,19 @@ def saved_run(scenario: str) -> tuple[Path, list[Path]]:
     return out, sorted((ROOT / "docs" / "figures" / scenario).glob("*.png"))
 
 
+def stale_models(run: dict) -> list[str]:
+    """Learned agents of a saved run whose model files differ from the shipped ones."""
+    stale = []
+    for spec in run["agents"]:
+        if not is_learned(spec):
+            continue
+        shipped = [file_hash(path) for path in learned_model_paths(spec)]
+        saved = [entry["sha256"] for entry in run.get("models", {}).get(spec, [])]
+        if saved != shipped:
+            stale.append(spec)
+    return stale
+
+
 def section(scenario: str, workers: int | None = None, from_saved: bool = False) -> str:
     if from_saved:
         out, figures = saved_run(scenario)
@@ -86,6 +101,14 @@ def section(scenario: str, workers: int | None = None, from_saved: bool = False)
     ]
     if run.get("skipped_agents"):
         lines += [f"Not shipped, so not run: {', '.join(run['skipped_agents'])}.", ""]
+    stale = stale_models(run)
+    if stale:
+        lines += [
+            f"**Stale:** the learned agents {', '.join(stale)} of this section were played by "
+            "earlier versions of their model files than the ones shipped now (this experiment "
+            "was not rerun after they were retrained).",
+            "",
+        ]
     # Recomputed from the episodes (seeded, so the page is reproducible), so that runs
     # saved before the harness wrote paired.csv get the paired tables too.
     reference = reference_agent(run["agents"])

@@ -10,11 +10,12 @@ from typing import Any
 import pandas as pd
 
 from sb3_satgraph.evaluation import report
-from sb3_satgraph.evaluation.agents import check_agent, is_learned
+from sb3_satgraph.evaluation.agents import check_agent, is_learned, learned_model_paths
 from sb3_satgraph.evaluation.runner import (
     EpisodeTask,
     _freeze,
     episode_seed,
+    file_hash,
     load_result,
     run_tasks,
 )
@@ -202,6 +203,15 @@ def evaluate(
                 "points": [label for label, _ in points],
                 "skipped_agents": skipped,
                 "compare_to": reference,
+                # Which model files the learned agents' numbers come from.
+                "models": {
+                    spec: [
+                        {"file": path.name, "sha256": file_hash(path)}
+                        for path in learned_model_paths(spec)
+                    ]
+                    for spec in agents
+                    if is_learned(spec)
+                },
             },
             indent=2,
             default=str,

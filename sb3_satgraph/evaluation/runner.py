@@ -133,7 +133,8 @@ def make_units(tasks: list[EpisodeTask], batch_size: int) -> list[tuple[EpisodeT
     return sorted(units, key=len, reverse=True)
 
 
-def _file_hash(path: Path) -> str:
+def file_hash(path: Path) -> str:
+    """SHA-256 of a file's content."""
     digest = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -154,7 +155,7 @@ def episode_key(task: EpisodeTask, model_hashes: dict[tuple[str, int], str] | No
         cache = {} if model_hashes is None else model_hashes
         if (task.agent, task.member) not in cache:
             path = learned_model_paths(task.agent)[task.member]
-            cache[(task.agent, task.member)] = _file_hash(path)
+            cache[(task.agent, task.member)] = file_hash(path)
         model = cache[(task.agent, task.member)]
     fields = {**asdict(task), "model_sha256": model}
     text = json.dumps(fields, sort_keys=True, default=str)
