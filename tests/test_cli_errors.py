@@ -203,8 +203,15 @@ def test_ctrl_c_with_worker_processes_prints_no_traceback(tmp_path):
     command += ["--agents", "random", "--episodes", "4000", "--workers", "2", "--no-plots"]
     command += ["--set", "grid_size=7", "--set", "max_steps=200", "--out", str(tmp_path)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    # A shell that runs the tests in the background leaves SIGINT ignored, and children
+    # inherit that: restore the default so that the command sees the Ctrl-C.
     process = subprocess.Popen(
-        command, start_new_session=True, stderr=subprocess.PIPE, text=True, env=env
+        command,
+        start_new_session=True,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 120
     while not list(tmp_path.glob("episodes/*/*/*.npz")) and time.monotonic() < deadline:
