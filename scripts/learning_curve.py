@@ -10,7 +10,8 @@ any folder): every ``student-<k>.zip`` (imitation rounds) and ``rl_model_<n>_ste
 wall-clock since the run's first file was written. Validation episodes use base seed
 ``--seed`` (default 424242), which neither training nor the ``heldout-*`` results
 (base seed 1000) use. The planners' J-bar on the same episodes are horizontal lines.
-Writes ``docs/figures/learning_curve_<task>.png`` and ``.csv``.
+``--point LABEL=MODEL.zip@SECONDS`` adds a finished model at a known wall-clock. Writes
+``docs/figures/learning_curve_<task>.png`` and ``.csv``.
 """
 
 from __future__ import annotations
@@ -48,6 +49,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--task", choices=sorted(METRIC), default="sat")
     parser.add_argument("--run", action="append", required=True, metavar="LABEL=FOLDER")
+    parser.add_argument(
+        "--point",
+        action="append",
+        default=[],
+        metavar="LABEL=MODEL.zip@SECONDS",
+        help="a finished model with a known training wall-clock (e.g. from its .json)",
+    )
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=424242)
     parser.add_argument("--planners", default="greedy,nbv3")
@@ -63,6 +71,12 @@ def main() -> None:
         if not sep:
             parser.error(f"--run expects LABEL=FOLDER, got {item!r}")
         runs.append((label, checkpoints(Path(folder))))
+    for item in args.point:
+        label, sep, rest = item.partition("=")
+        path, at, seconds = rest.rpartition("@")
+        if not sep or not at or not Path(path).is_file():
+            parser.error(f"--point expects LABEL=MODEL.zip@SECONDS, got {item!r}")
+        runs.append((label, [(Path(path), float(seconds))]))
     agents = args.planners.split(",") + [str(p) for _, found in runs for p, _ in found]
     result = evaluate(
         scenario,
@@ -90,7 +104,7 @@ def main() -> None:
         ax.plot(group["wall_clock_s"] / 60, group[metric], marker="o", ms=3, label=label)
     for planner, style in zip(args.planners.split(","), ("--", ":", "-."), strict=False):
         ax.axhline(means[planner], color="grey", ls=style, label=planner)
-    ax.set_xlabel("wall-clock on this machine (minutes, 2 cores)")
+    ax.set_xlabel("training wall-clock on this machine (minutes; 2 cores, shared with other jobs)")
     ax.set_ylabel("J-bar (higher is better)" if metric == "jbar" else "entropy decrease")
     ax.set_title(f"{scenario}: {args.episodes} validation episodes (base seed {args.seed})")
     ax.grid(alpha=0.3)
