@@ -27,6 +27,8 @@ from pathlib import Path
 
 from stable_baselines3 import PPO
 
+from sb3_satgraph.pretrained import read_metadata, write_metadata
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV_OF_TASK = {
     "sat": "SATGraph-SAT-v0",
@@ -56,7 +58,7 @@ def main() -> None:
     env_id = ENV_OF_TASK[args.task]
     name = f"{args.gnn}-{args.task}" + (f"-{args.variant}" if args.variant else "")
     shipped = ROOT / "sb3_satgraph" / "models" / f"{name}.json"
-    shipped_meta = json.loads(shipped.read_text()) if shipped.exists() else {}
+    shipped_meta = read_metadata(shipped) if shipped.exists() else {}
     if (
         shipped_meta.get("recipe", "ppo") == args.recipe
         and shipped_meta.get("timesteps", 0) >= args.steps
@@ -173,7 +175,7 @@ def main() -> None:
     shutil.copy(final, out / f".{name}.zip.tmp")
     os.replace(out / f".{name}.zip.tmp", out / f"{name}.zip")
     meta_path = out / f"{name}.json"
-    previous = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    previous = read_metadata(meta_path) if meta_path.exists() else {}
     # A resumed run adds its time to the earlier part's; a model of another recipe is
     # being replaced, and its time does not count.
     earlier = (
@@ -205,7 +207,7 @@ def main() -> None:
     if imitation:
         meta["imitation"] = imitation
         meta["ppo_steps"] = int(model.num_timesteps)
-    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+    write_metadata(out / f"{name}.zip", meta)
     print(json.dumps(meta, indent=2))
 
 

@@ -77,14 +77,7 @@ def make_agent(spec: str, member: int = 0) -> Agent:
     if spec in BASELINES:
         return BASELINES[spec]()
     check_agent(spec)
-    from sb3_contrib import MaskablePPO
-    from stable_baselines3 import PPO
+    from sb3_satgraph.pretrained import load_model
 
-    import sb3_satgraph.policies  # noqa: F401
-
-    path = learned_model_paths(spec)[member]
-    try:
-        model = PPO.load(path, device="cpu")
-    except (ValueError, KeyError, TypeError):
-        model = MaskablePPO.load(path, device="cpu")
-    return LearnedAgent(model, spec)
+    # The one loader: it picks PPO or MaskablePPO from the model's metadata or zip.
+    return LearnedAgent(load_model(learned_model_paths(spec)[member], device="cpu"), spec)
