@@ -250,3 +250,30 @@ def test_user_map_from_text_file(tmp_path):
     obs, _ = env.reset(seed=0)
     assert env.config.grid_size == 6 and env.world.graph.num_nodes == 30
     assert env.max_nodes == 31 and obs["node_mask"].sum() == 31
+
+
+def test_observation_module_owns_padding_and_bounds():
+    from sb3_satgraph.envs.observation import (
+        check_observation_bounds,
+        required_padding,
+        resolve_padding,
+    )
+    from sb3_satgraph.world.config import WorldConfig
+
+    config = WorldConfig(grid_size=7)
+    assert required_padding(config) == (50, 168)
+    assert resolve_padding(config, None, None) == (50, 168, 50)
+    env = SATGraphEnv(grid_size=7)
+    assert (env.max_nodes, env.max_edges) == (50, 168)
+    with pytest.raises(ValueError, match=r"^max_nodes=10 is smaller than this map needs: >= 50"):
+        resolve_padding(config, 10, None)
+    assert check_observation_bounds(config, 50, "view_gain") == ("view_gain",)
+    far = WorldConfig(grid_size=100, position_scale=0.001)
+    message = "position_scale=0.001 is too small for this map: offsets would reach 5.44e+05 > 10000"
+    for make in (
+        lambda: check_observation_bounds(far, 10001, ()),
+        lambda: SATGraphEnv(grid_size=100, position_scale=0.001),
+    ):
+        with pytest.raises(ValueError) as error:
+            make()
+        assert str(error.value) == message

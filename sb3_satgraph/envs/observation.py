@@ -7,9 +7,13 @@ so float32 holds them exactly and the policy converts them back with ``.long()``
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from gymnasium import spaces
 
+from sb3_satgraph.world.config import MAX_LATTICE_POINTS, WorldConfig, _integer
+from sb3_satgraph.world.graph import MAX_HOP_NODES
 from sb3_satgraph.world.world import SearchTrackWorld
 
 #: Node feature columns, thesis eq. 4.1.
@@ -45,6 +49,9 @@ MAX_ABS_OFFSET = 1.0e4
 MAX_TARGET_XI = 1.0e4
 #: Upper bound of every extra channel (bits or target counts); checked by the env.
 MAX_CHANNEL_VALUE = 1.0e4
+#: Largest padding accepted (a map has at most ``MAX_LATTICE_POINTS`` nodes, 4 edges each).
+MAX_PADDED_NODES = MAX_LATTICE_POINTS + 1
+MAX_PADDED_EDGES = 4 * MAX_LATTICE_POINTS
 
 
 def parse_channels(value) -> tuple[str, ...]:
@@ -77,6 +84,133 @@ def default_max_nodes(grid_size: int) -> int:
 def default_max_edges(grid_size: int) -> int:
     """Directed edges of an obstacle-free ``grid_size`` lattice."""
     return 4 * grid_size * (grid_size - 1)
+
+
+def required_padding(config: WorldConfig) -> tuple[int, int]:
+    """The padding a map needs: ``(nodes, edges)``, the default ``max_nodes`` / ``max_edges``.
+
+    A user map needs its largest free component's nodes plus the abstract node; a
+    generated map may use any lattice point, so it needs all of them.
+
+    Parameters
+    ----------
+    config : WorldConfig
+        The world's (validated) options.
+
+    Returns
+    -------
+    tuple of int
+        Rows of ``x`` and columns of ``edge_index`` the observation must have.
+    """
+    if config.user_map is not None:
+        from sb3_satgraph.world.graph import LatticeGraph
+        from sb3_satgraph.world.maps import largest_free_component
+
+        graph = LatticeGraph(largest_free_component(config.user_map), 1.0)
+        return graph.num_nodes + 1, graph.num_edges
+    return default_max_nodes(config.grid_size), default_max_edges(config.grid_size)
+
+
+def resolve_padding(
+    config: WorldConfig, max_nodes: int | None, max_edges: int | None
+) -> tuple[int, int, int]:
+    """Validate the ``max_nodes`` / ``max_edges`` options; ``None`` means what the map needs.
+
+    Checked before the observation space is built, because that allocates the padded bounds.
+
+    Parameters
+    ----------
+    config : WorldConfig
+        The world's (validated) options.
+    max_nodes, max_edges : int or None
+        The env options as given.
+
+    Returns
+    -------
+    tuple of int
+        ``(max_nodes, max_edges, need_nodes)``: the padding, and the nodes the map needs
+        (which :func:`check_observation_bounds` reads).
+
+    Raises
+    ------
+    ValueError
+        If a padding is not an integer, above :data:`MAX_PADDED_NODES` /
+        :data:`MAX_PADDED_EDGES`, or smaller than the map needs.
+    """
+    need_nodes, need_edges = required_padding(config)
+    max_nodes = need_nodes if max_nodes is None else _integer("max_nodes", max_nodes)
+    max_edges = need_edges if max_edges is None else _integer("max_edges", max_edges)
+    if max_nodes > MAX_PADDED_NODES:
+        raise ValueError(f"max_nodes must be <= {MAX_PADDED_NODES}, got {max_nodes}")
+    if max_edges > MAX_PADDED_EDGES:
+        raise ValueError(f"max_edges must be <= {MAX_PADDED_EDGES}, got {max_edges}")
+    if max_nodes < need_nodes:
+        raise ValueError(
+            f"max_nodes={max_nodes} is smaller than this map needs: >= {need_nodes} "
+            f"({'free nodes' if config.user_map is not None else 'lattice points'}"
+            " + 1 abstract node)"
+        )
+    if max_edges < need_edges:
+        raise ValueError(f"max_edges={max_edges} is smaller than this map needs: >= {need_edges}")
+    return max_nodes, max_edges, need_nodes
+
+
+def check_observation_bounds(
+    config: WorldConfig, need_nodes: int, channels: Any
+) -> tuple[str, ...]:
+    """Refuse options whose features could exceed the observation space's fixed bounds.
+
+    The bounds do not depend on the map (models load across map sizes), so a map whose
+    ``dx``/``dy``, ``target_xi`` or extra channels could leave them is refused up front
+    rather than clipped silently.
+
+    Parameters
+    ----------
+    config : WorldConfig
+        The world's (validated) options.
+    need_nodes : int
+        Nodes the map needs, abstract node included (:func:`required_padding`).
+    channels : sequence of str or str or None
+        The ``observation_channels`` option as given; parsed here, between the feature
+        checks and the channel checks, so that errors come in the env's documented order.
+
+    Returns
+    -------
+    tuple of str
+        The parsed channel names (:func:`parse_channels`).
+
+    Raises
+    ------
+    ValueError
+        If a bound could be exceeded, or the channel names are invalid.
+    """
+    extent = (config.grid_size - 1) * config.resolution / config.position_scale
+    if extent > MAX_ABS_OFFSET:
+        raise ValueError(
+            f"position_scale={config.position_scale} is too small for this map: "
+            f"offsets would reach {extent:.3g} > {MAX_ABS_OFFSET:g}"
+        )
+    if config.max_targets * np.log2(max(need_nodes, 2)) > MAX_TARGET_XI:
+        raise ValueError(
+            f"num_targets up to {config.max_targets} on {need_nodes} nodes could "
+            f"exceed the target_xi bound of {MAX_TARGET_XI:g} bits"
+        )
+    names = parse_channels(channels)
+    if "reach_gain" in names and config.max_free_nodes > MAX_HOP_NODES:
+        raise ValueError(
+            f"observation_channels: reach_gain needs all-pairs hop distances, at most "
+            f"{MAX_HOP_NODES} free nodes; this map has up to {config.max_free_nodes}"
+        )
+    largest_gain = abs(config.w_search) * need_nodes + abs(config.w_track) * (
+        config.max_targets
+    ) * (np.log2(max(need_nodes, 2)))
+    if names and max(largest_gain, config.max_targets) > MAX_CHANNEL_VALUE:
+        raise ValueError(
+            f"observation_channels: with w_search={config.w_search}, w_track={config.w_track} "
+            f"and up to {config.max_targets} targets on {need_nodes} nodes a channel could "
+            f"exceed its bound of {MAX_CHANNEL_VALUE:g}"
+        )
+    return names
 
 
 def observation_space(

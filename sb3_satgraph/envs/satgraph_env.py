@@ -7,18 +7,17 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_satgraph.envs.observation import (
-    MAX_ABS_OFFSET,
-    MAX_CHANNEL_VALUE,
-    MAX_TARGET_XI,
+# MAX_PADDED_*: the largest padding, defined with the observation layout; re-exported.
+from sb3_satgraph.envs.observation import (  # noqa: F401
+    MAX_PADDED_EDGES,
+    MAX_PADDED_NODES,
     ObservationBuilder,
-    default_max_edges,
-    default_max_nodes,
+    check_observation_bounds,
     observation_space,
-    parse_channels,
+    resolve_padding,
 )
-from sb3_satgraph.world.config import MAX_LATTICE_POINTS, WORLD_OPTIONS, WorldConfig, _integer
-from sb3_satgraph.world.graph import MAX_HOP_NODES, Action
+from sb3_satgraph.world.config import WORLD_OPTIONS, WorldConfig, _integer
+from sb3_satgraph.world.graph import Action
 from sb3_satgraph.world.world import SearchTrackWorld
 
 #: Options of the env on top of the world's: the observation's padding and channels.
@@ -29,9 +28,6 @@ OBSERVATION_OPTIONS = ("max_nodes", "max_edges", "observation_channels")
 ENV_OPTIONS: tuple[str, ...] = (*WORLD_OPTIONS, *OBSERVATION_OPTIONS)
 #: Options that only change rendered frames.
 RENDER_OPTIONS = ("render_mode", "render_cell_pixels")
-#: Largest padding accepted (a map has at most ``MAX_LATTICE_POINTS`` nodes, 4 edges each).
-MAX_PADDED_NODES = MAX_LATTICE_POINTS + 1
-MAX_PADDED_EDGES = 4 * MAX_LATTICE_POINTS
 #: Largest side of a rendered frame in pixels.
 MAX_FRAME_PIXELS = 8192
 
@@ -107,58 +103,13 @@ class SATGraphEnv(gym.Env):
             )
         self.render_mode = render_mode
         g = self.config.grid_size
-        if self.config.user_map is not None:
-            from sb3_satgraph.world.graph import LatticeGraph
-            from sb3_satgraph.world.maps import largest_free_component
-
-            graph = LatticeGraph(largest_free_component(self.config.user_map), 1.0)
-            need_nodes, need_edges = graph.num_nodes + 1, graph.num_edges
-        else:
-            need_nodes, need_edges = default_max_nodes(g), default_max_edges(g)
-        self.max_nodes = need_nodes if max_nodes is None else _integer("max_nodes", max_nodes)
-        self.max_edges = need_edges if max_edges is None else _integer("max_edges", max_edges)
-        # Checked before the observation space, which allocates its padded bounds.
-        if self.max_nodes > MAX_PADDED_NODES:
-            raise ValueError(f"max_nodes must be <= {MAX_PADDED_NODES}, got {self.max_nodes}")
-        if self.max_edges > MAX_PADDED_EDGES:
-            raise ValueError(f"max_edges must be <= {MAX_PADDED_EDGES}, got {self.max_edges}")
-        if self.max_nodes < need_nodes:
-            raise ValueError(
-                f"max_nodes={self.max_nodes} is smaller than this map needs: >= {need_nodes} "
-                f"({'free nodes' if self.config.user_map is not None else 'lattice points'}"
-                " + 1 abstract node)"
-            )
-        if self.max_edges < need_edges:
-            raise ValueError(
-                f"max_edges={self.max_edges} is smaller than this map needs: >= {need_edges}"
-            )
-        extent = (g - 1) * self.config.resolution / self.config.position_scale
-        if extent > MAX_ABS_OFFSET:
-            raise ValueError(
-                f"position_scale={self.config.position_scale} is too small for this map: "
-                f"offsets would reach {extent:.3g} > {MAX_ABS_OFFSET:g}"
-            )
-        if self.config.max_targets * np.log2(max(need_nodes, 2)) > MAX_TARGET_XI:
-            raise ValueError(
-                f"num_targets up to {self.config.max_targets} on {need_nodes} nodes could "
-                f"exceed the target_xi bound of {MAX_TARGET_XI:g} bits"
-            )
-        self.observation_channels = parse_channels(observation_channels)
-        cfg = self.config
-        if "reach_gain" in self.observation_channels and cfg.max_free_nodes > MAX_HOP_NODES:
-            raise ValueError(
-                f"observation_channels: reach_gain needs all-pairs hop distances, at most "
-                f"{MAX_HOP_NODES} free nodes; this map has up to {cfg.max_free_nodes}"
-            )
-        largest_gain = abs(cfg.w_search) * need_nodes + abs(cfg.w_track) * cfg.max_targets * (
-            np.log2(max(need_nodes, 2))
+        # The observation module owns its layout: padding, and the bounds of the features.
+        self.max_nodes, self.max_edges, need_nodes = resolve_padding(
+            self.config, max_nodes, max_edges
         )
-        if self.observation_channels and max(largest_gain, cfg.max_targets) > MAX_CHANNEL_VALUE:
-            raise ValueError(
-                f"observation_channels: with w_search={cfg.w_search}, w_track={cfg.w_track} "
-                f"and up to {cfg.max_targets} targets on {need_nodes} nodes a channel could "
-                f"exceed its bound of {MAX_CHANNEL_VALUE:g}"
-            )
+        self.observation_channels = check_observation_bounds(
+            self.config, need_nodes, observation_channels
+        )
         self.world = SearchTrackWorld(self.config)
         self._builder = ObservationBuilder(
             self.max_nodes, self.max_edges, self.config.position_scale, self.observation_channels
