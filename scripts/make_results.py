@@ -87,7 +87,12 @@ def section(scenario: str, workers: int | None = None, from_saved: bool = False)
     if from_saved:
         out, figures = saved_run(scenario)
     else:
-        result = run_experiment(scenario, workers=workers)
+        result = run_experiment(
+            scenario,
+            workers=workers,
+            out=ROOT / "results" / scenario,
+            figures=ROOT / "docs" / "figures" / scenario,
+        )
         out, figures = result.out, result.figures
     run = json.loads((out / "run.json").read_text())
     lines = [
