@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sb3_satgraph import SATGraphEnv
-from sb3_satgraph.baselines import BASELINES, GreedyAgent, LawnmowerAgent, NBVAgent
+from sb3_satgraph.baselines import BASELINES, Agent, GreedyAgent, LawnmowerAgent, NBVAgent
 
 
 def _play(agent, env, seed, steps):
@@ -110,3 +110,47 @@ def test_bad_nbv_options_raise():
         NBVAgent(hops=2, horizon=3)
     with pytest.raises(ValueError, match="search_weight"):
         NBVAgent(search_weight=-1.0)
+
+
+def _episodes(task: str) -> list:
+    """Every baseline's episodes on a small map: what the view must not change."""
+    from sb3_satgraph.evaluation import run_episode
+
+    out = []
+    for name, make in sorted(BASELINES.items()):
+        env = SATGraphEnv(task=task, grid_size=7, num_targets=3, max_steps=25)
+        for seed in (0, 1, 2):
+            out.append((name, seed, run_episode(env, make(), seed)))
+    return out
+
+
+@pytest.mark.parametrize("task", ["sat", "search", "track"])
+def test_planners_see_a_read_only_view_and_play_the_same_episodes(task, monkeypatch):
+    from sb3_satgraph.world.knowledge import RobotKnowledge
+
+    for name, make in BASELINES.items():
+        env = SATGraphEnv(task=task, grid_size=7, num_targets=3, max_steps=10)
+        obs, info = env.reset(seed=0)
+        agent = make()
+        agent.reset(env, 0)
+        for _ in range(3):
+            obs, *_, info = env.step(agent.act(obs, info))
+        view = agent.world
+        assert isinstance(view, RobotKnowledge), name
+        with pytest.raises(AttributeError):
+            view.targets  # noqa: B018  (the true positions are not part of it)
+        with pytest.raises(ValueError):
+            view.search_entropy[0] = 1.0
+        with pytest.raises(ValueError):
+            view.beliefs[:] = 0.0
+        with pytest.raises(AttributeError):
+            view.robot = 0
+        assert view.robot == env.world.robot and view.t == env.world.t == 3
+
+    with_view = _episodes(task)
+    # The reference: the same planners reading the world itself, as before the view.
+    monkeypatch.setattr(Agent, "world", property(lambda self: self.env.world))
+    plain = _episodes(task)
+    for (name, seed, a), (_, _, b) in zip(with_view, plain, strict=True):
+        for key in ("search_entropy", "track_entropy", "target_entropy", "reward", "candidates"):
+            assert np.array_equal(getattr(a, key), getattr(b, key)), (name, seed, key)

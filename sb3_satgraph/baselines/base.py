@@ -9,7 +9,7 @@ import numpy as np
 
 from sb3_satgraph.envs.satgraph_env import SATGraphEnv
 from sb3_satgraph.world.graph import Action
-from sb3_satgraph.world.world import SearchTrackWorld
+from sb3_satgraph.world.knowledge import RobotKnowledge
 
 
 class Agent(ABC):
@@ -17,7 +17,9 @@ class Agent(ABC):
 
     Call :meth:`reset` after every ``env.reset`` and :meth:`act` with each observation.
     Planners read the robot's own knowledge through ``self.world`` (the search map, the
-    beliefs, the graph and the field of view), never the true target positions.
+    beliefs, the graph and the field of view): a read-only
+    :class:`~sb3_satgraph.world.knowledge.RobotKnowledge`, which has no true target
+    positions to read and no arrays to write.
     """
 
     #: Short name used in tables and plots.
@@ -37,8 +39,15 @@ class Agent(ABC):
         self.rng = np.random.default_rng(sequence.spawn(1)[0])
 
     @property
-    def world(self) -> SearchTrackWorld:
-        return self.env.world
+    def world(self) -> RobotKnowledge:
+        """What the robot knows of ``self.env``'s world (read-only; no true targets)."""
+        world = self.env.world
+        knowledge = getattr(self, "_knowledge", None)
+        # One view per world: it reads the world at access time, so it survives steps
+        # and resets; a new one only when the agent moves to another env.
+        if knowledge is None or knowledge._world is not world:
+            knowledge = self._knowledge = RobotKnowledge(world)
+        return knowledge
 
     @abstractmethod
     def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:

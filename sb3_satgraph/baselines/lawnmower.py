@@ -26,7 +26,7 @@ class LawnmowerAgent(Agent):
         super().reset(env, seed)
         graph = self.world.graph
         g = graph.grid_size
-        reach = max(1, int(math.floor(env.config.sensor_range / graph.resolution)))
+        reach = max(1, int(math.floor(self.world.config.sensor_range / graph.resolution)))
         lanes = list(range(min(reach, g - 1), g, 2 * reach + 1))
         if lanes[-1] < g - 1 - reach:
             lanes.append(g - 1)

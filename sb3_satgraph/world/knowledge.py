@@ -1,0 +1,141 @@
+"""A read-only view of what the robot knows about a :class:`SearchTrackWorld`.
+
+Planners act on this view, not on the world itself: it has no ``targets`` (the true
+positions), and every array it hands out is a read-only view, so by construction no
+planner can peek at the ground truth or change the world it plans in.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import scipy.sparse as sp
+
+from sb3_satgraph.world.config import WorldConfig
+from sb3_satgraph.world.graph import LatticeGraph
+
+if TYPE_CHECKING:
+    from sb3_satgraph.world.world import SearchTrackWorld
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    """A view of ``array`` that raises ``ValueError`` on writes (no copy)."""
+    view = array.view()
+    view.flags.writeable = False
+    return view
+
+
+class RobotKnowledge:
+    """The robot's knowledge of ``world``: the map, its search map, beliefs and view.
+
+    Every attribute is read from the world at access time, so one view follows the world
+    through its steps and resets. Only what the robot's own sensing and model give is
+    exposed; the true target positions (``world.targets``) are not.
+
+    Parameters
+    ----------
+    world : SearchTrackWorld
+        The world to expose.
+    """
+
+    __slots__ = ("_world",)
+
+    def __init__(self, world: SearchTrackWorld) -> None:
+        object.__setattr__(self, "_world", world)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError(f"the robot's knowledge is read-only; cannot set {name!r}")
+
+    def __repr__(self) -> str:
+        return f"RobotKnowledge(t={self.t}, robot={self.robot})"
+
+    # ----------------------------------------------------------------- static facts
+    @property
+    def config(self) -> WorldConfig:
+        """The world's options (a frozen dataclass)."""
+        return self._world.config
+
+    @property
+    def graph(self) -> LatticeGraph:
+        """The lattice graph of the map (known to the robot in full)."""
+        return self._world.graph
+
+    # ------------------------------------------------------------------ robot state
+    @property
+    def t(self) -> int:
+        """Steps taken in this episode."""
+        return self._world.t
+
+    @property
+    def robot(self) -> int:
+        """The robot's node."""
+        return self._world.robot
+
+    # --------------------------------------------------------------- what it knows
+    @property
+    def search_entropy(self) -> np.ndarray:
+        """``(N,)`` search map: entropy of an undiscovered target being at each node."""
+        return _read_only(self._world.search_entropy)
+
+    @property
+    def beliefs(self) -> np.ndarray:
+        """``(M, N)`` belief of each target's position (zero rows: undiscovered)."""
+        return _read_only(self._world.beliefs)
+
+    @property
+    def belief_entropies(self) -> np.ndarray:
+        """``(M,)`` entropy of each belief."""
+        return _read_only(self._world.belief_entropies)
+
+    @property
+    def known(self) -> np.ndarray:
+        """``(M,)`` bool, true for each discovered target."""
+        return _read_only(self._world.known)
+
+    @property
+    def n_discovered(self) -> int:
+        """Targets discovered so far."""
+        return self._world.n_discovered
+
+    @property
+    def detected_at(self) -> np.ndarray:
+        """``(M,)`` the sensor's report of the last step: a target's node, or -1 (unseen)."""
+        return _read_only(self._world.detected_at)
+
+    # ------------------------------------------------------------- field of view
+    @property
+    def fov_nodes(self) -> np.ndarray:
+        """Nodes in the robot's current view."""
+        return _read_only(self._world.fov_nodes)
+
+    @property
+    def fov_matrix(self) -> sp.csr_matrix:
+        """``(N, N)`` boolean CSR: row k marks the nodes seen from node k (read-only arrays)."""
+        fov = self._world.fov_matrix
+        return sp.csr_matrix(
+            (_read_only(fov.data), _read_only(fov.indices), _read_only(fov.indptr)),
+            shape=fov.shape,
+            copy=False,
+        )
+
+    @property
+    def fov_dense(self) -> np.ndarray:
+        """:attr:`fov_matrix` as a dense boolean array."""
+        return _read_only(self._world.fov_dense)
+
+    # -------------------------------------------------------------------- queries
+    def action_mask(self) -> np.ndarray:
+        """``(4,)`` bool, true for each direction with a free neighbour."""
+        return _read_only(self._world.action_mask())
+
+    def viewpoint_gains(self, w_search: float = 1.0, w_track: float = 1.0) -> np.ndarray:
+        """``(N,)`` expected entropy one sensing from each node would remove, now.
+
+        See :meth:`SearchTrackWorld.viewpoint_gains`; it reads only the robot's knowledge.
+        """
+        return _read_only(self._world.viewpoint_gains(w_search, w_track))
+
+    def target_xi(self) -> np.ndarray:
+        """``(N,)`` summed entropy of the beliefs with support at each node (eq. 4.2)."""
+        return _read_only(self._world.target_xi())
