@@ -35,7 +35,9 @@ DEFAULT_GRID_SIZE = 15
 #: ``MAX_STEPS``           ``max_steps`` (every step is recorded) and ``n_vel``.
 MAX_LATTICE_POINTS = 100_000
 MAX_GRID_SIZE = 316
-MAX_TARGETS = 100
+MAX_TARGETS = 10_000
+#: The largest beliefs array, targets x lattice points (float64: 400 MB).
+MAX_BELIEF_ENTRIES = 50_000_000
 MAX_FOV_NODES = 4096
 MAX_FOV_ENTRIES = 25_000_000
 MAX_STEPS = 1_000_000
@@ -229,6 +231,12 @@ class WorldConfig:
         set_(self, "num_targets", parse_target_range(self.num_targets))
         if self.num_targets[1] > MAX_TARGETS:
             raise ValueError(f"num_targets must be <= {MAX_TARGETS}, got {self.num_targets[1]}")
+        if self.num_targets[1] * grid_size * grid_size > MAX_BELIEF_ENTRIES:
+            raise ValueError(
+                f"num_targets={self.num_targets[1]} on a {grid_size}x{grid_size} map needs "
+                f"beliefs of more than {MAX_BELIEF_ENTRIES:.0e} entries; allowed: num_targets "
+                f"<= {MAX_BELIEF_ENTRIES // (grid_size * grid_size)} on this map"
+            )
 
         sensor_range = _number("sensor_range", self.sensor_range)
         if sensor_range <= 0:
