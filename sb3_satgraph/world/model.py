@@ -158,7 +158,7 @@ def expected_entropy_after_sensing(
         ``(V, M)`` expected entropies.
     """
     terms = special.entr(beliefs) / _LN2  # (M, N), -b log2 b
-    view = fov_matrix.astype(np.float64)
+    view = fov_matrix.astype(np.float64, copy=False)
     mass = np.asarray(view @ beliefs.T)  # (V, M)
     in_view = np.asarray(view @ terms.T)
     z = np.clip(1.0 - p_detect * mass, 0.0, 1.0)

@@ -125,6 +125,7 @@ class SearchTrackWorld:
         self.t = 0
         # Dense look-up "is node b seen from node k" for small maps; CSR rows otherwise.
         self._fov_dense = self._fov.toarray() if n <= 4096 else None
+        self._fov_float = self._fov.astype(np.float64)
         self._beliefs_changed()
         #: What is known before the first sensing: the search map's total (reference of
         #: the entropy decrease rate) and the beliefs (the no-observation counterfactual).
@@ -183,6 +184,7 @@ class SearchTrackWorld:
         self._xi = None
 
     def _sense(self) -> None:
+        self._gain_cache: dict[tuple[float, float], np.ndarray] = {}  # the state changes
         fov = self._fov
         self.fov_nodes = fov.indices[fov.indptr[self.robot] : fov.indptr[self.robot + 1]]
         if self._fov_dense is not None:
@@ -237,16 +239,22 @@ class SearchTrackWorld:
         ``w_search`` / ``w_track``; the greedy planner and the ``view_gain`` observation
         channel both read this.
         """
+        # Read by both the observation (view_gain / reach_gain) and the greedy planner in
+        # the same step: computed once per step and weights, returned as a copy.
+        key = (float(w_search), float(w_track))
+        if key in self._gain_cache:
+            return self._gain_cache[key].copy()
         gain = np.zeros(self.graph.num_nodes)
         if self.config.has_search and w_search:
-            gain += w_search * (self._fov.astype(np.float64) @ self.search_entropy)
+            gain += w_search * (self._fov_float @ self.search_entropy)
         known = np.flatnonzero(self.known)
         if self.config.has_track and w_track and len(known):
             after = model.expected_entropy_after_sensing(
                 self.beliefs[known], self._fov, self.config.p_detect
             )
             gain += w_track * (self.belief_entropies[known][None, :] - after).sum(axis=1)
-        return gain
+        self._gain_cache[key] = gain
+        return gain.copy()
 
     def target_xi(self) -> np.ndarray:
         """``xi_k = sum_j H(B_j) [p_jk > 0]`` over discovered targets (thesis eq. 4.2)."""
