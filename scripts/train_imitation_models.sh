@@ -14,7 +14,7 @@ T="$PY scripts/train_pretrained.py --recipe imitation --expert greedy --seed $SE
 $T --task sat    --rounds 5 --steps-per-round 8000 --steps 160000 ${VARIANT:+--variant $VARIANT}
 $T --task track  --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 80000 ${VARIANT:+--variant $VARIANT}
 $T --task search --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 80000 ${VARIANT:+--variant $VARIANT}
-# Not retrained with this recipe yet (it ships with the PPO recipe): the tracking-weighted
-# policy of the trade-off experiment. Its command would be:
-#   $T --task sat --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 80000 \
-#       --w-search 0.5 --w-track 3.0 --variant "track3$SUFFIX"
+# The tracking-weighted policy of the trade-off experiment (thesis Table 5.2): the teacher
+# is greedy planning with the same reward weights.
+$T --task sat --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 80000 \
+    --w-search 0.5 --w-track 3.0 --variant "track3$SUFFIX"

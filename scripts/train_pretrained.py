@@ -132,6 +132,8 @@ def main() -> None:
         ]
         if reward_kwargs:
             imitate += ["--env-kwargs"] + [f"{k}:{v!r}" for k, v in reward_kwargs.items()]
+        if args.gnn != "hetero":  # an ablation: same observation and recipe, other network
+            imitate += ["--policy-kwargs", f"gnn:{args.gnn!r}"]
         start = time.time()
         imitation_ran = not cloned.is_file()
         if imitation_ran:
