@@ -1,26 +1,56 @@
-"""Policy speed: one decision (batch 1) and training throughput (minibatch 128).
+"""Policy speed, ours against the plain-PyG comparison network (``plain_pyg.py``).
 
 Run: ``make bench`` or ``python benchmarks/bench_policy.py [--gnn hetero,gcn,static_attention]``.
-Training throughput is samples per second through forward + backward + optimizer step of
-a PPO-style loss, on 15x15 cluttered ``sat`` observations, as in ``PPO.train``.
+
+On 15x15 cluttered ``sat`` observations with the shipped models' observation (the three
+extra channels) and ``abstract_input="pooled"``, for each network:
+
+* SGD samples/s: forward + backward + optimizer step of PPO's loss (minibatch 128), as in
+  ``PPO.train``;
+* one decision: median milliseconds of ``policy.predict`` on one observation;
+* batch-50 decisions/s: ``policy.predict`` on 50 observations at once (the harness's
+  lockstep evaluation);
+* a short PPO run at the zoo settings (8 envs, 10 epochs, minibatch 128, no early stop):
+  env steps/s end to end, and its split between rollout and SGD.
+
+The plain network gets our network's weights and must give the same outputs (checked
+first), so the ratios compare two implementations of one function, measured in one run.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from typing import Callable
 
 import gymnasium as gym
 import numpy as np
 import torch as th
-from stable_baselines3.common.utils import obs_as_tensor
+from plain_pyg import PlainPyGPolicy, same_outputs
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_satgraph  # noqa: F401
+from sb3_satgraph.envs.observation import EXTRA_CHANNELS
 from sb3_satgraph.policies import GNN_TYPES, SATGraphPolicy
 
+ENV_ID = "SATGraph-SAT-v0"
 
-def collect(n: int, seed: int = 0) -> dict[str, np.ndarray]:
-    env = gym.make("SATGraph-SAT-v0")
+
+def env_kwargs(channels: bool) -> dict:
+    return {"observation_channels": list(EXTRA_CHANNELS)} if channels else {}
+
+
+def policy_kwargs(gnn: str, hidden_dim: int, channels: bool) -> dict:
+    kwargs = dict(gnn=gnn, hidden_dim=hidden_dim)
+    if channels:
+        kwargs.update(abstract_input="pooled", observation_channels=EXTRA_CHANNELS)
+    return kwargs
+
+
+def collect(n: int, seed: int = 0, channels: bool = True) -> dict[str, np.ndarray]:
+    """``n`` observations of a random walk on the env."""
+    env = gym.make(ENV_ID, **env_kwargs(channels))
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     out = []
@@ -33,37 +63,29 @@ def collect(n: int, seed: int = 0) -> dict[str, np.ndarray]:
     return {k: np.stack([o[k] for o in out]) for k in out[0]}
 
 
-def make_policy(gnn: str, hidden_dim: int) -> SATGraphPolicy:
-    env = gym.make("SATGraph-SAT-v0")
-    return SATGraphPolicy(
-        env.observation_space, env.action_space, lambda _: 2e-4, gnn=gnn, hidden_dim=hidden_dim
+def make_policy(
+    gnn: str, hidden_dim: int, channels: bool = True, policy_class=SATGraphPolicy
+) -> SATGraphPolicy:
+    env = gym.make(ENV_ID, **env_kwargs(channels))
+    return policy_class(
+        env.observation_space,
+        env.action_space,
+        lambda _: 2e-4,
+        **policy_kwargs(gnn, hidden_dim, channels),
     )
 
 
-def bench_decision(policy: SATGraphPolicy, obs: dict[str, np.ndarray], repeats: int) -> float:
-    """Median milliseconds of ``policy.predict`` on one observation."""
-    times = []
-    for i in range(repeats):
-        single = {k: v[i % len(v)] for k, v in obs.items()}
-        start = time.perf_counter()
-        policy.predict(single, deterministic=True)
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times[10:]))
-
-
-def bench_training(
-    policy: SATGraphPolicy, obs: dict[str, np.ndarray], batch: int, updates: int
-) -> float:
-    """Samples per second through forward, backward and an optimizer step."""
+def ppo_update(policy: SATGraphPolicy, tensors: dict[str, th.Tensor], batch: int) -> Callable:
+    """One PPO-style update on a random minibatch, as ``PPO.train`` does it."""
     policy.set_training_mode(True)
-    tensors = obs_as_tensor(obs, policy.device)
-    n = len(obs["x"])
+    n = len(tensors["x"])
     rng = np.random.default_rng(0)
     actions = th.as_tensor(rng.integers(4, size=n))
     advantages = th.as_tensor(rng.standard_normal(n), dtype=th.float32)
     returns = th.as_tensor(rng.standard_normal(n), dtype=th.float32)
 
-    def update(idx: np.ndarray) -> None:
+    def update() -> None:
+        idx = th.as_tensor(rng.choice(n, batch, replace=False))
         mb = {k: v[idx] for k, v in tensors.items()}
         values, log_prob, entropy = policy.evaluate_actions(mb, actions[idx])
         loss = (
@@ -76,12 +98,79 @@ def bench_training(
         th.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
         policy.optimizer.step()
 
+    return update
+
+
+def bench_training(policy, obs, batch: int, updates: int) -> float:
+    """SGD samples per second."""
+    update = ppo_update(policy, {k: th.as_tensor(v) for k, v in obs.items()}, batch)
     for _ in range(3):  # warm-up
-        update(rng.choice(n, batch, replace=False))
+        update()
     start = time.perf_counter()
     for _ in range(updates):
-        update(rng.choice(n, batch, replace=False))
+        update()
     return updates * batch / (time.perf_counter() - start)
+
+
+def bench_decision(policy, obs, repeats: int) -> float:
+    """Median milliseconds of ``policy.predict`` on one observation."""
+    times = []
+    for i in range(repeats):
+        single = {k: v[i % len(v)] for k, v in obs.items()}
+        start = time.perf_counter()
+        policy.predict(single, deterministic=True)
+        times.append(time.perf_counter() - start)
+    return 1e3 * float(np.median(times[10:]))
+
+
+def bench_batch(policy, obs, batch: int, repeats: int) -> float:
+    """Decisions per second of ``policy.predict`` on ``batch`` observations at once."""
+    calls = [{k: v[i * batch : (i + 1) * batch] for k, v in obs.items()} for i in range(4)]
+    policy.predict(calls[0], deterministic=True)
+    start = time.perf_counter()
+    for i in range(repeats):
+        policy.predict(calls[i % len(calls)], deterministic=True)
+    return repeats * batch / (time.perf_counter() - start)
+
+
+class TimedPPO(PPO):
+    """PPO that records the wall-clock of its rollouts and of its SGD (``train``)."""
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.seconds = {"rollout": 0.0, "sgd": 0.0}
+
+    def collect_rollouts(self, *args, **kwargs):
+        start = time.perf_counter()
+        result = super().collect_rollouts(*args, **kwargs)
+        self.seconds["rollout"] += time.perf_counter() - start
+        return result
+
+    def train(self) -> None:
+        start = time.perf_counter()
+        super().train()
+        self.seconds["sgd"] += time.perf_counter() - start
+
+
+def bench_ppo(policy_class, gnn: str, hidden_dim: int, steps: int) -> tuple[float, dict]:
+    """End-to-end env steps/s of a short PPO run, and its rollout / SGD seconds."""
+    env = make_vec_env(ENV_ID, n_envs=8, seed=0, env_kwargs=env_kwargs(True))
+    model = TimedPPO(
+        policy_class,
+        env,
+        n_steps=256,
+        batch_size=128,
+        n_epochs=10,
+        learning_rate=2e-4,
+        ent_coef=0.01,
+        target_kl=None,  # every epoch runs: the same work for both networks
+        policy_kwargs=policy_kwargs(gnn, hidden_dim, True),
+        seed=0,
+        device="cpu",
+    )
+    start = time.perf_counter()
+    model.learn(steps)
+    return steps / (time.perf_counter() - start), model.seconds
 
 
 def main() -> None:
@@ -90,18 +179,49 @@ def main() -> None:
     parser.add_argument("--hidden-dim", type=int, default=64)
     parser.add_argument("--batch", type=int, default=128)
     parser.add_argument("--updates", type=int, default=30)
+    parser.add_argument("--ppo-steps", type=int, default=4096, help="0 skips the PPO run")
     args = parser.parse_args()
     th.manual_seed(0)
     obs = collect(1024)
     print(f"torch threads: {th.get_num_threads()}")
-    for gnn in args.gnn.split(","):
-        policy = make_policy(gnn, args.hidden_dim)
-        ms = bench_decision(policy, obs, 300)
-        rate = bench_training(policy, obs, args.batch, args.updates)
-        print(
-            f"policy gnn={gnn:16s} hidden={args.hidden_dim}: one decision {ms:6.2f} ms, "
-            f"training {rate:7,.0f} samples/s (minibatch {args.batch})"
+    ours = make_policy("hetero", args.hidden_dim)
+    plain = make_policy("hetero", args.hidden_dim, policy_class=PlainPyGPolicy)
+    gap = same_outputs(ours.features_extractor.network, plain.features_extractor.network, obs)
+    print(f"plain PyG network vs ours, same weights: largest output difference {gap:.1e}")
+    rows = {}
+    for name in ["plain-pyg", *args.gnn.split(",")]:
+        if name == "plain-pyg":
+            policy = make_policy("hetero", args.hidden_dim, policy_class=PlainPyGPolicy)
+        else:
+            policy = make_policy(name, args.hidden_dim)
+        rows[name] = (
+            bench_training(policy, obs, args.batch, args.updates),
+            bench_decision(policy, obs, 300),
+            bench_batch(policy, obs, 50, 40),
         )
+        sgd, ms, batch50 = rows[name]
+        print(
+            f"policy {name:16s} hidden={args.hidden_dim}: SGD {sgd:7,.0f} samples/s "
+            f"(minibatch {args.batch}), one decision {ms:5.2f} ms, batch-50 {batch50:7,.0f} "
+            "decisions/s"
+        )
+    if "hetero" in rows:
+        (sgd, ms, b50), (psgd, pms, pb50) = rows["hetero"], rows["plain-pyg"]
+        print(
+            f"hetero / plain-pyg: SGD x{sgd / psgd:.2f}, one decision x{pms / ms:.2f} faster, "
+            f"batch-50 x{b50 / pb50:.2f}"
+        )
+    if args.ppo_steps:
+        runs = {}
+        for name, cls in (("plain-pyg", PlainPyGPolicy), ("hetero", SATGraphPolicy)):
+            rate, seconds = bench_ppo(cls, "hetero", args.hidden_dim, args.ppo_steps)
+            runs[name] = rate
+            print(
+                f"PPO {name:10s} {args.ppo_steps} steps (8 envs x 256, 10 epochs, minibatch "
+                f"128): {rate:6,.0f} env steps/s; rollout {seconds['rollout']:.1f} s, "
+                f"SGD {seconds['sgd']:.1f} s"
+            )
+        print(f"PPO hetero / plain-pyg: x{runs['hetero'] / runs['plain-pyg']:.2f}")
 
 
 if __name__ == "__main__":

@@ -47,7 +47,8 @@ def decode_observation(obs: dict[str, th.Tensor]) -> HeteroData:
         ``place -adjacent-> place``, ``neighbor -seen_by-> abstract`` and
         ``place -part_of-> abstract``. Graph-level tensors: ``neighbor_index`` ``(B, 4)``,
         the place index of the robot's neighbour in each direction (0 where there is
-        none), and ``action_mask`` ``(B, 4)`` bool.
+        none), ``neighbor_mask`` ``(B, 4)`` bool (there is a neighbour in that direction)
+        and ``action_mask`` ``(B, 4)`` bool.
 
     Raises
     ------
@@ -72,17 +73,20 @@ def decode_observation(obs: dict[str, th.Tensor]) -> HeteroData:
     offsets = th.arange(0, batch_size * max_nodes, max_nodes, device=device)
 
     edges = _as_index(obs["edge_index"]) + offsets.view(-1, 1, 1)  # (B, 2, E)
-    edges = edges.transpose(0, 1).reshape(2, -1)[:, (obs["edge_mask"] > 0.5).view(-1)]
-    place_edges = place_of_slot[edges]
+    kept = (obs["edge_mask"] > 0.5).view(-1).nonzero().squeeze(1)
+    edges = th.index_select(edges.transpose(0, 1).reshape(2, -1), 1, kept)
+    # index_select rather than [...] indexing throughout: several times faster on CPU.
+    place_edges = th.index_select(place_of_slot, 0, edges.reshape(-1)).view(2, -1)
 
     neighbors = _as_index(obs["neighbors"])
     has_neighbor = neighbors >= 0
-    neighbor_index = place_of_slot[neighbors.clamp(min=0) + offsets.view(-1, 1)]
+    neighbor_slots = (neighbors.clamp(min=0) + offsets.view(-1, 1)).view(-1)
+    neighbor_index = th.index_select(place_of_slot, 0, neighbor_slots).view(batch_size, 4)
     neighbor_index = neighbor_index.masked_fill(~has_neighbor, 0)
     sample_of_neighbor = th.arange(batch_size, device=device).view(-1, 1).expand(-1, 4)
 
     data = HeteroData()
-    data[PLACE].x = x.reshape(-1, num_features)[place_slots]
+    data[PLACE].x = th.index_select(x.reshape(-1, num_features), 0, place_slots)
     data[PLACE].batch = th.div(place_slots, max_nodes, rounding_mode="floor")
     data[ABSTRACT].x = x[abstract_mask]
     data[PLACE_TO_PLACE].edge_index = place_edges
@@ -95,6 +99,7 @@ def decode_observation(obs: dict[str, th.Tensor]) -> HeteroData:
         [th.arange(num_places, device=device), data[PLACE].batch]
     )
     data.neighbor_index = neighbor_index
+    data.neighbor_mask = has_neighbor
     data.action_mask = obs["action_mask"] > 0.5
     data.num_graphs = batch_size
     return data

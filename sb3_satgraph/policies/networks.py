@@ -1,8 +1,27 @@
 """The graph networks of MODEL.md 8 (thesis section 4.1.2, Figure 4.3) and its ablations.
 
 Every encoder maps a decoded batch (:func:`~sb3_satgraph.policies.decode.decode_observation`)
-to place-node and abstract-node embeddings; :class:`SATGraphNetwork` scores the robot's
+to what the heads read: the embeddings of the robot's neighbours, the mean of the place
+embeddings and the abstract node's embedding; :class:`SATGraphNetwork` scores the
 neighbours from them and builds the critic's input.
+
+Each encoder has two paths that compute the same function from the same parameters:
+
+* ``reference`` runs the PyG layers as designed (``HeteroConv`` over ``GCNConv`` and
+  bipartite ``GATv2Conv``) and returns every place embedding;
+* ``forward`` (what training and acting use) does less work for the same outputs, which is
+  where a laptop's SGD time goes (``benchmarks/profile_policy.py``):
+
+  - a GCN layer is ``(A h) W^T + b`` rather than ``A (h W^T) + b``: the product with the
+    sparse ``A`` runs on the narrow input of layer 1 (6-9 columns, not 64), and the bias
+    rides in the matrix product;
+  - the last GCN layer is linear and only its rows at the robot's neighbours and its mean
+    over the places are read, so ``W`` multiplies ``4 + 1`` rows per sample instead of
+    every place (``mean(A h) W^T + b = mean((A h) W^T + b)``);
+  - the neighbours' attention (at most 4 keys per sample) runs on dense ``(B, 4)``
+    tensors, transforming only the neighbours, instead of a scatter softmax.
+
+``tests/test_fast_path.py`` checks that both paths agree to 1e-5 on shipped models.
 """
 
 from __future__ import annotations
@@ -10,10 +29,11 @@ from __future__ import annotations
 import warnings
 
 import torch as th
+import torch.nn.functional as F
 from torch import nn
 from torch_geometric.data import HeteroData
-from torch_geometric.nn import GATv2Conv, HeteroConv
-from torch_geometric.utils import scatter
+from torch_geometric.nn import GATv2Conv, GCNConv, HeteroConv
+from torch_geometric.utils import scatter, softmax
 
 from sb3_satgraph.envs.observation import IS_ABSTRACT, NUM_NODE_FEATURES
 from sb3_satgraph.policies.decode import (
@@ -24,7 +44,7 @@ from sb3_satgraph.policies.decode import (
     PLACE_TO_ABSTRACT,
     PLACE_TO_PLACE,
 )
-from sb3_satgraph.policies.sparse import SymmetricGCNConv, gcn_adjacency
+from sb3_satgraph.policies.sparse import SymmetricGCNConv, gcn_adjacency, symmetric_spmm
 
 GNN_TYPES = ("hetero", "gcn", "static_attention")
 #: What the abstract node starts from: ``"constant"`` is the observation's row
@@ -35,6 +55,93 @@ ABSTRACT_INPUTS = ("constant", "pooled")
 NUM_LAYERS = 3
 #: Logit of a masked direction: -inf would make 0 * log(0) = NaN in the entropy term.
 MASKED_LOGIT = -1e8
+
+
+def _gcn_spread(adjacency: th.Tensor, h: th.Tensor) -> th.Tensor:
+    """``A h``: the aggregation half of a GCN layer (the linear half comes after)."""
+    return symmetric_spmm(adjacency, h)
+
+
+def _gcn_linear(conv: GCNConv, spread: th.Tensor) -> th.Tensor:
+    """``spread W^T + b`` with a ``GCNConv``'s weights: ``conv`` applied to ``A h``."""
+    return F.linear(spread, conv.lin.weight, conv.bias)
+
+
+def _attention_output(gat: GATv2Conv, messages: th.Tensor, query: th.Tensor) -> th.Tensor:
+    """Head merge, residual and bias of a ``GATv2Conv``, in PyG's order."""
+    out = messages.flatten(-2) if gat.concat else messages.mean(dim=-2)
+    if gat.res is not None:
+        out = out + gat.res(query)
+    return out if gat.bias is None else out + gat.bias
+
+
+#: Score of a masked key: finite, so a query with no keys at all gets zero weights (not
+#: NaN) after the softmax, and exp() of it is exactly 0 next to any real key.
+_NO_KEY = -1e30
+
+
+def _neighbour_attention(
+    gat: GATv2Conv, keys: th.Tensor, key_mask: th.Tensor, query: th.Tensor
+) -> th.Tensor:
+    """A bipartite ``GATv2Conv`` from at most 4 keys per sample to its query, densely.
+
+    Parameters
+    ----------
+    gat : GATv2Conv
+        The layer (its weights; ``add_self_loops=False``, no edge features, no dropout).
+    keys : torch.Tensor
+        ``(B, 4, d_key)`` source embeddings (any rows where ``key_mask`` is false).
+    key_mask : torch.Tensor
+        ``(B, 4)`` bool, the keys that exist.
+    query : torch.Tensor
+        ``(B, d_query)`` destination embeddings.
+    """
+    heads, channels = gat.heads, gat.out_channels
+    x_l = gat.lin_l(keys).view(*keys.shape[:2], heads, channels)
+    x_r = gat.lin_r(query).view(-1, 1, heads, channels)
+    scores = _attention_scores(gat, F.leaky_relu(x_l + x_r, gat.negative_slope))  # (B, 4, H)
+    scores = scores.masked_fill(~key_mask.unsqueeze(-1), _NO_KEY)
+    alpha = th.softmax(scores, dim=1).masked_fill(~key_mask.unsqueeze(-1), 0.0)
+    return _attention_output(gat, (alpha.unsqueeze(-1) * x_l).sum(dim=1), query)
+
+
+def _global_attention(
+    gat: GATv2Conv, keys: th.Tensor, batch: th.Tensor, query: th.Tensor
+) -> th.Tensor:
+    """A bipartite ``GATv2Conv`` from every place of a sample to its query.
+
+    ``keys`` ``(N, d_key)`` are the places, ``batch`` ``(N,)`` their sample, ``query``
+    ``(B, d_query)`` the abstract nodes.
+    """
+    heads, channels = gat.heads, gat.out_channels
+    num_graphs = len(query)
+    x_l = gat.lin_l(keys).view(-1, heads, channels)
+    x_r = gat.lin_r(query).view(-1, heads, channels)
+    pairs = x_l + th.index_select(x_r, 0, batch)
+    scores = _attention_scores(gat, F.leaky_relu(pairs, gat.negative_slope, inplace=True))
+    alpha = softmax(scores, batch, num_nodes=num_graphs)  # per sample
+    messages = x_l.new_zeros(num_graphs, heads, channels)
+    messages.index_add_(0, batch, alpha.unsqueeze(-1) * x_l)
+    return _attention_output(gat, messages, query)
+
+
+def _attention_scores(gat: GATv2Conv, activated: th.Tensor) -> th.Tensor:
+    """``att . activated`` per head: one matrix-vector product when there is one head."""
+    if gat.heads == 1:
+        return (activated.flatten(0, -2) @ gat.att.view(-1, 1)).view(activated.shape[:-1])
+    return (activated * gat.att).sum(-1)
+
+
+def _gather_rows(table: th.Tensor, index: th.Tensor) -> th.Tensor:
+    """``table[index]`` for an index of any shape; ``index_select`` (and its ``index_add``
+    backward) is several times faster on CPU than advanced indexing."""
+    return th.index_select(table, 0, index.reshape(-1)).view(*index.shape, *table.shape[1:])
+
+
+def _mean_per_sample(rows: th.Tensor, batch: th.Tensor, num_graphs: int) -> th.Tensor:
+    sums = rows.new_zeros(num_graphs, *rows.shape[1:]).index_add_(0, batch, rows)
+    counts = th.bincount(batch, minlength=num_graphs).clamp(min=1).to(rows.dtype)
+    return sums / counts.view(-1, *[1] * (rows.dim() - 1))
 
 
 class HeteroGraphEncoder(nn.Module):
@@ -87,7 +194,32 @@ class HeteroGraphEncoder(nn.Module):
                 self.layers.append(HeteroConv(convs, aggr="sum"))
             place_dim = hidden_dim
 
-    def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
+    def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """The heads' inputs: neighbours ``(B, 4, h)``, place mean ``(B, h)``, abstract ``(B, h)``."""
+        adjacency = gcn_adjacency(data[PLACE_TO_PLACE].edge_index, data[PLACE].num_nodes)
+        batch, num_graphs = data[PLACE].batch, data.num_graphs
+        neighbors, neighbor_mask = data.neighbor_index, data.neighbor_mask
+        place, abstract = data[PLACE].x, data[ABSTRACT].x
+        for depth, layer in enumerate(self.layers):
+            gcn = layer.convs[PLACE_TO_PLACE]
+            spread = _gcn_spread(adjacency, place)
+            if depth < NUM_LAYERS - 1:
+                if NEIGHBOR_TO_ABSTRACT in layer.convs:
+                    gat = layer.convs[NEIGHBOR_TO_ABSTRACT]
+                    abstract = th.relu(
+                        _neighbour_attention(
+                            gat, _gather_rows(place, neighbors), neighbor_mask, abstract
+                        )
+                    )
+                place = _gcn_linear(gcn, spread).relu_()  # in place: addmm keeps no output
+            else:
+                abstract = _global_attention(layer.convs[PLACE_TO_ABSTRACT], place, batch, abstract)
+                neighbor_rows = _gcn_linear(gcn, _gather_rows(spread, neighbors))
+                pooled = _gcn_linear(gcn, _mean_per_sample(spread, batch, num_graphs))
+        return neighbor_rows, pooled, abstract
+
+    def reference(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
+        """Every place embedding and the abstract ones, by PyG's layers as designed."""
         num_places = data[PLACE].num_nodes
         adjacency = gcn_adjacency(data[PLACE_TO_PLACE].edge_index, num_places)
         neighbors = data[NEIGHBOR].place_index
@@ -122,7 +254,7 @@ class HomogeneousGCNEncoder(nn.Module):
             SymmetricGCNConv(dims[i], dims[i + 1]) for i in range(NUM_LAYERS)
         )
 
-    def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
+    def _adjacency(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
         num_places = data[PLACE].num_nodes
         to_abstract = data[PLACE_TO_ABSTRACT].edge_index.clone()
         to_abstract[1] += num_places  # abstract nodes follow the place nodes
@@ -130,12 +262,32 @@ class HomogeneousGCNEncoder(nn.Module):
             [data[PLACE_TO_PLACE].edge_index, to_abstract, to_abstract.flip(0)], dim=1
         )
         num_nodes = num_places + data[ABSTRACT].num_nodes
-        adjacency = gcn_adjacency(edge_index, num_nodes)
-        h = th.cat([data[PLACE].x, data[ABSTRACT].x])
+        return gcn_adjacency(edge_index, num_nodes), th.cat([data[PLACE].x, data[ABSTRACT].x])
+
+    def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """The heads' inputs: neighbours ``(B, 4, h)``, place mean ``(B, h)``, abstract ``(B, h)``."""
+        adjacency, h = self._adjacency(data)
+        num_places = data[PLACE].num_nodes
+        for depth, layer in enumerate(self.layers):
+            spread = _gcn_spread(adjacency, h)
+            if depth < NUM_LAYERS - 1:
+                h = th.relu(_gcn_linear(layer, spread))
+        places = spread[:num_places]
+        pooled = _mean_per_sample(places, data[PLACE].batch, data.num_graphs)
+        return (
+            _gcn_linear(layer, _gather_rows(places, data.neighbor_index)),
+            _gcn_linear(layer, pooled),
+            _gcn_linear(layer, spread[num_places:]),
+        )
+
+    def reference(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
+        """Every place embedding and the abstract ones, by PyG's ``GCNConv`` as designed."""
+        adjacency, h = self._adjacency(data)
         for depth, layer in enumerate(self.layers):
             h = layer(h, adjacency)
             if depth < NUM_LAYERS - 1:
                 h = th.relu(h)
+        num_places = data[PLACE].num_nodes
         return h[:num_places], h[num_places:]
 
 
@@ -191,18 +343,28 @@ class SATGraphNetwork(nn.Module):
         )
         self.critic = nn.Sequential(nn.Linear(2 * hidden_dim, hidden_dim), nn.ReLU())
 
-    def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
-        """Masked action logits ``(B, 4)`` and the critic's latent ``(B, hidden_dim)``."""
+    def _pooled_abstract_input(self, data: HeteroData) -> None:
         if self.abstract_input == "pooled":
-            pooled_input = scatter(
-                data[PLACE].x, data[PLACE].batch, dim=0, dim_size=data.num_graphs, reduce="mean"
-            )
+            pooled_input = _mean_per_sample(data[PLACE].x, data[PLACE].batch, data.num_graphs)
             pooled_input[:, IS_ABSTRACT] = 1.0
             data[ABSTRACT].x = pooled_input
-        place, abstract = self.encoder(data)
-        neighbors = place[data.neighbor_index]  # (B, 4, h): only these need a score
+
+    def _heads(
+        self, neighbors: th.Tensor, pooled: th.Tensor, abstract: th.Tensor, data: HeteroData
+    ) -> tuple[th.Tensor, th.Tensor]:
         pairs = th.cat([neighbors, abstract.unsqueeze(1).expand_as(neighbors)], dim=-1)
         logits = self.score(pairs).squeeze(-1)
         logits = logits.masked_fill(~data.action_mask, MASKED_LOGIT)
-        pooled = scatter(place, data[PLACE].batch, dim=0, dim_size=data.num_graphs, reduce="mean")
         return logits, self.critic(th.cat([abstract, pooled], dim=-1))
+
+    def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
+        """Masked action logits ``(B, 4)`` and the critic's latent ``(B, hidden_dim)``."""
+        self._pooled_abstract_input(data)
+        return self._heads(*self.encoder(data), data)
+
+    def reference(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
+        """:meth:`forward` through the encoder's PyG-layer path (same outputs, slower)."""
+        self._pooled_abstract_input(data)
+        place, abstract = self.encoder.reference(data)
+        pooled = _mean_per_sample(place, data[PLACE].batch, data.num_graphs)
+        return self._heads(place[data.neighbor_index], pooled, abstract, data)

@@ -17,7 +17,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
-from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
@@ -211,6 +211,17 @@ class SATGraphPolicy(_GraphPolicyMixin, ActorCriticPolicy):
             observation_space, action_space, gnn, hidden_dim, heads, kwargs
         )
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+    def _predict(self, observation: dict[str, th.Tensor], deterministic: bool = False) -> th.Tensor:
+        if not deterministic:
+            return super()._predict(observation, deterministic)
+        # SB3's path validates a Categorical's arguments to take one argmax: a tenth of a
+        # decision on one observation. The same probabilities (the Categorical's own
+        # normalisation), so the same action to the last tie.
+        features = BasePolicy.extract_features(self, observation, self.pi_features_extractor)
+        logits = self.action_net(self.mlp_extractor.forward_actor(features))
+        probs = th.distributions.Categorical(logits=logits, validate_args=False).probs
+        return th.argmax(probs, dim=1)
 
 
 class MaskableSATGraphPolicy(_GraphPolicyMixin, MaskableActorCriticPolicy):

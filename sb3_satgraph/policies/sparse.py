@@ -49,8 +49,10 @@ def gcn_adjacency(edge_index: th.Tensor, num_nodes: int) -> th.Tensor:
     cols[loops] = th.arange(num_nodes, device=src.device)
     values[loops] = inv_sqrt * inv_sqrt
     moved = th.arange(len(src), device=src.device) + src + 1
-    cols[moved] = dst
-    values[moved] = inv_sqrt[src] * inv_sqrt[dst]
+    cols.index_copy_(0, moved, dst)
+    values.index_copy_(
+        0, moved, th.index_select(inv_sqrt, 0, src) * th.index_select(inv_sqrt, 0, dst)
+    )
     with warnings.catch_warnings():
         # "Sparse CSR tensor support is in beta": matrix @ dense is all that is used.
         warnings.simplefilter("ignore", UserWarning)

@@ -1,0 +1,82 @@
+"""Where the policy's time goes: ``torch.profiler`` over PPO-style SGD updates and decisions.
+
+Run: ``python benchmarks/profile_policy.py [--gnn hetero] [--updates 20] [--rows 25]``.
+Prints the operators ranked by self CPU time for (1) minibatch SGD updates (forward,
+backward, optimizer step of PPO's loss, minibatch 256, the fine-tuning config) and (2)
+batch-1 decisions, plus the split of one update's wall-clock between decoding the
+observation, the network's forward and the backward + step. The model is built as the
+shipped ones are (``observation_channels`` and ``abstract_input="pooled"``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch as th
+from bench_policy import collect, make_policy, ppo_update
+from torch.profiler import ProfilerActivity, profile
+
+from sb3_satgraph.policies.decode import decode_observation
+
+
+def split_update(policy, tensors, batch: int, repeats: int) -> dict[str, float]:
+    """Milliseconds per update spent decoding, in the forward, and in backward + step."""
+    rng = np.random.default_rng(1)
+    n = len(tensors["x"])
+    totals = {"decode": 0.0, "forward": 0.0, "backward+step": 0.0}
+    for _ in range(repeats):
+        idx = th.as_tensor(rng.choice(n, batch, replace=False))
+        mb = {k: v[idx] for k, v in tensors.items()}
+        start = time.perf_counter()
+        data = decode_observation(mb)
+        decoded = time.perf_counter()
+        logits, latent = policy.features_extractor.network(data)
+        loss = logits.logsumexp(-1).mean() + policy.value_net(latent).square().mean()
+        forward = time.perf_counter()
+        policy.optimizer.zero_grad()
+        loss.backward()
+        policy.optimizer.step()
+        done = time.perf_counter()
+        totals["decode"] += decoded - start
+        totals["forward"] += forward - decoded
+        totals["backward+step"] += done - forward
+    return {k: 1e3 * v / repeats for k, v in totals.items()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--gnn", default="hetero")
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--updates", type=int, default=20)
+    parser.add_argument("--rows", type=int, default=25)
+    args = parser.parse_args()
+    th.manual_seed(0)
+    obs = collect(1024, channels=True)
+    policy = make_policy(args.gnn, 64, channels=True)
+    tensors = {k: th.as_tensor(v) for k, v in obs.items()}
+    update = ppo_update(policy, tensors, args.batch)
+    for _ in range(3):
+        update()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(args.updates):
+            update()
+    print(f"== SGD: {args.updates} updates of minibatch {args.batch}, gnn={args.gnn} ==")
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.rows))
+    split = split_update(policy, tensors, args.batch, args.updates)
+    print("one update, ms: " + ", ".join(f"{k} {v:.1f}" for k, v in split.items()))
+
+    policy.set_training_mode(False)
+    singles = [{k: v[i] for k, v in obs.items()} for i in range(200)]
+    for single in singles[:10]:
+        policy.predict(single, deterministic=True)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for single in singles:
+            policy.predict(single, deterministic=True)
+    print(f"== decisions: {len(singles)} calls of policy.predict (batch 1) ==")
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.rows))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,118 @@
+"""The networks' fast path computes what PyG's layers compute (issue: training throughput).
+
+``SATGraphNetwork.forward`` (training and acting) and ``SATGraphNetwork.reference`` (the
+``HeteroConv`` / ``GCNConv`` / ``GATv2Conv`` path as PyG designed it) share parameters; these
+tests hold them to the same outputs and the same gradients, on every shipped model and on
+real observations of 11x11, 15x15 and 21x21 maps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_satgraph.envs import SATGraphEnv
+from sb3_satgraph.policies import SATGraphNetwork, decode_observation
+from sb3_satgraph.policies.networks import MASKED_LOGIT
+from sb3_satgraph.pretrained import available_models, load_pretrained
+
+SHIPPED = sorted(available_models())
+GRIDS = {11: "cluttered", 15: "cluttered", 21: "empty"}
+
+
+def _observations(model_meta: dict, grid_size: int, obstacles: str, n: int = 12) -> dict:
+    """``n`` observations of a random walk, batched as the policy receives them."""
+    env = SATGraphEnv(
+        task=model_meta["task"],
+        grid_size=grid_size,
+        obstacles=obstacles,
+        num_targets=4,
+        observation_channels=model_meta.get("observation_channels", []),
+        w_search=model_meta.get("w_search", 1.0),
+        w_track=model_meta.get("w_track", 1.0),
+    )
+    rng = np.random.default_rng(grid_size)
+    obs, _ = env.reset(seed=grid_size)
+    rows = []
+    for _ in range(n):
+        rows.append(obs)
+        for _ in range(7):  # spread the samples over the episode
+            valid = np.flatnonzero(obs["action_mask"])
+            obs, *_ = env.step(int(valid[rng.integers(len(valid))]))
+    return {k: th.as_tensor(np.stack([r[k] for r in rows])) for k in rows[0]}
+
+
+def _compare(a: tuple[th.Tensor, th.Tensor], b: tuple[th.Tensor, th.Tensor], mask: th.Tensor):
+    (logits, latent), (ref_logits, ref_latent) = a, b
+    assert th.equal(logits == MASKED_LOGIT, ref_logits == MASKED_LOGIT)
+    assert th.equal(logits == MASKED_LOGIT, ~mask)
+    th.testing.assert_close(logits[mask], ref_logits[mask], atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(latent, ref_latent, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_models_give_the_same_logits_and_values(name):
+    model = load_pretrained(name)
+    meta = available_models()[name]
+    policy = model.policy.eval()
+    network = policy.features_extractor.network
+    for grid_size, obstacles in GRIDS.items():
+        obs = _observations(meta, grid_size, obstacles)
+        mask = obs["action_mask"] > 0.5
+        with th.no_grad():
+            fast = network(decode_observation(obs))
+            reference = network.reference(decode_observation(obs))
+        _compare(fast, reference, mask)
+        values = policy.value_net(fast[1])
+        ref_values = policy.value_net(reference[1])
+        th.testing.assert_close(values, ref_values, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("gnn", ["hetero", "gcn", "static_attention"])
+@pytest.mark.parametrize("abstract_input", ["constant", "pooled"])
+@pytest.mark.parametrize("heads", [1, 2])
+def test_gradients_match_the_reference(gnn, abstract_input, heads):
+    th.manual_seed(3)
+    meta = {"task": "sat", "observation_channels": ["belief_mass", "view_gain"]}
+    obs = _observations(meta, 11, "cluttered", n=6)
+    network = SATGraphNetwork(
+        gnn, hidden_dim=16, heads=heads, in_dim=8, abstract_input=abstract_input
+    )
+    mask = obs["action_mask"] > 0.5
+    grads = []
+    for path in (network.forward, network.reference):
+        network.zero_grad()
+        logits, latent = path(decode_observation(obs))
+        loss = th.log_softmax(logits, -1)[:, 0].sum() + latent.square().sum()
+        loss.backward()
+        grads.append(
+            {n: p.grad.clone() for n, p in network.named_parameters() if p.grad is not None}
+        )
+        if path == network.forward:
+            outputs = logits.detach(), latent.detach()
+        else:
+            _compare(outputs, (logits.detach(), latent.detach()), mask)
+    fast, reference = grads
+    assert fast.keys() == reference.keys()
+    for name in fast:
+        # float32 sums in another order: within 1e-5 of the largest entry of the gradient
+        scale = max(1.0, float(reference[name].abs().max()))
+        gap = float((fast[name] - reference[name]).abs().max())
+        assert gap <= 1e-5 * scale, f"{name}: gradients differ by {gap:.2e} (scale {scale:.1f})"
+
+
+def test_a_robot_without_neighbours_gets_no_attention():
+    """A sample whose robot has no neighbour: the abstract node gets no messages (PyG's
+    sum over no edges), not NaN."""
+    meta = {"task": "sat"}
+    obs = _observations(meta, 11, "cluttered", n=3)
+    obs["neighbors"][1] = -1.0
+    obs["action_mask"][1] = 0.0
+    obs["action_mask"][1, 0] = 1.0  # a mask with no neighbour behind it: still finite
+    network = SATGraphNetwork("hetero", hidden_dim=8)
+    with th.no_grad():
+        fast = network(decode_observation(obs))
+        reference = network.reference(decode_observation(obs))
+    assert all(bool(th.isfinite(t).all()) for t in fast)
+    th.testing.assert_close(fast[1], reference[1], atol=1e-5, rtol=1e-5)
