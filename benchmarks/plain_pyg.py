@@ -146,4 +146,4 @@ def same_outputs(ours: nn.Module, plain: PlainHeteroNetwork, obs: dict[str, np.n
     with th.no_grad():
         a = ours(decode_observation(tensors))
         b = plain(tensors)
-    return max(float((x - y).abs().max()) for x, y in zip(a, b))
+    return max(float((x - y).abs().max()) for x, y in zip(a, b, strict=True))

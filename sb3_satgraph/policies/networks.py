@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch_geometric.data import HeteroData
 from torch_geometric.nn import GATv2Conv, GCNConv, HeteroConv
-from torch_geometric.utils import scatter, softmax
+from torch_geometric.utils import softmax
 
 from sb3_satgraph.envs.observation import IS_ABSTRACT, NUM_NODE_FEATURES
 from sb3_satgraph.policies.decode import (
@@ -195,7 +195,7 @@ class HeteroGraphEncoder(nn.Module):
             place_dim = hidden_dim
 
     def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """The heads' inputs: neighbours ``(B, 4, h)``, place mean ``(B, h)``, abstract ``(B, h)``."""
+        """Inputs of the heads: neighbours (B, 4, h), place mean (B, h), abstract (B, h)."""
         adjacency = gcn_adjacency(data[PLACE_TO_PLACE].edge_index, data[PLACE].num_nodes)
         batch, num_graphs = data[PLACE].batch, data.num_graphs
         neighbors, neighbor_mask = data.neighbor_index, data.neighbor_mask
@@ -265,7 +265,7 @@ class HomogeneousGCNEncoder(nn.Module):
         return gcn_adjacency(edge_index, num_nodes), th.cat([data[PLACE].x, data[ABSTRACT].x])
 
     def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """The heads' inputs: neighbours ``(B, 4, h)``, place mean ``(B, h)``, abstract ``(B, h)``."""
+        """Inputs of the heads: neighbours (B, 4, h), place mean (B, h), abstract (B, h)."""
         adjacency, h = self._adjacency(data)
         num_places = data[PLACE].num_nodes
         for depth, layer in enumerate(self.layers):
