@@ -18,7 +18,10 @@ $(STAMP): setup.cfg pyproject.toml
 	touch $(STAMP)
 
 # The notebooks run in quick mode (2 short episodes) in a scratch folder of their own.
+# GLIBC_TUNABLES: the allocator settings the commands restart themselves with
+# (sb3_satgraph/cli/__init__.py), set up front so that no command in a test restarts.
 test: $(STAMP)
+	GLIBC_TUNABLES=$$($(BIN)/python -c "from sb3_satgraph.cli import ALLOCATOR_TUNABLES as t; print(t)") \
 	SATGRAPH_QUICK=1 SATGRAPH_QUICK_DIR=$$(mktemp -d) $(BIN)/python -m pytest -n 2 tests --nbmake notebooks
 
 demo: $(STAMP)

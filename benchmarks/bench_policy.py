@@ -20,6 +20,7 @@ first), so the ratios compare two implementations of one function, measured in o
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from collections.abc import Callable
 
@@ -31,6 +32,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_satgraph  # noqa: F401
+from sb3_satgraph.cli import restart_with_tuned_allocator
 from sb3_satgraph.envs.observation import EXTRA_CHANNELS
 from sb3_satgraph.policies import GNN_TYPES, SATGraphPolicy
 
@@ -174,6 +176,7 @@ def bench_ppo(policy_class, gnn: str, hidden_dim: int, steps: int) -> tuple[floa
 
 
 def main() -> None:
+    restart_with_tuned_allocator()  # as the training commands do (SATGRAPH_ALLOCATOR=default: off)
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--gnn", default=",".join(GNN_TYPES))
     parser.add_argument("--hidden-dim", type=int, default=64)
@@ -183,7 +186,10 @@ def main() -> None:
     args = parser.parse_args()
     th.manual_seed(0)
     obs = collect(1024)
-    print(f"torch threads: {th.get_num_threads()}")
+    print(
+        f"torch threads: {th.get_num_threads()}; "
+        f"GLIBC_TUNABLES={os.environ.get('GLIBC_TUNABLES', '(unset)')}"
+    )
     ours = make_policy("hetero", args.hidden_dim)
     plain = make_policy("hetero", args.hidden_dim, policy_class=PlainPyGPolicy)
     gap = same_outputs(ours.features_extractor.network, plain.features_extractor.network, obs)

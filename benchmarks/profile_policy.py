@@ -18,6 +18,7 @@ import torch as th
 from bench_policy import collect, make_policy, ppo_update
 from torch.profiler import ProfilerActivity, profile
 
+from sb3_satgraph.cli import restart_with_tuned_allocator
 from sb3_satgraph.policies.decode import decode_observation
 
 
@@ -46,6 +47,7 @@ def split_update(policy, tensors, batch: int, repeats: int) -> dict[str, float]:
 
 
 def main() -> None:
+    restart_with_tuned_allocator()
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--gnn", default="hetero")
     parser.add_argument("--batch", type=int, default=256)

@@ -4,6 +4,7 @@ line and exit status 2; Ctrl-C in a line saying how to resume."""
 from __future__ import annotations
 
 import os
+import platform
 import signal
 import socket
 import subprocess
@@ -224,3 +225,30 @@ def test_ctrl_c_with_worker_processes_prints_no_traceback(tmp_path):
     # Stopped, not left to play on: far from all 4000 episodes were written. (No timing
     # assertion: the CI machine's load must not decide the test.)
     assert len(list(tmp_path.glob("episodes/*/*/*.npz"))) < 4000
+
+
+def _tunables_seen(env: dict) -> str:
+    code = (
+        "import os; from sb3_satgraph.cli import restart_with_tuned_allocator; "
+        "restart_with_tuned_allocator(); print(os.environ.get('GLIBC_TUNABLES'))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip()
+
+
+@pytest.mark.skipif(
+    not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc",
+    reason="the allocator settings are glibc's",
+)
+def test_commands_restart_once_with_the_allocator_settings():
+    from sb3_satgraph.cli import ALLOCATOR_TUNABLES
+
+    env = {k: v for k, v in os.environ.items() if k not in ("GLIBC_TUNABLES", "SATGRAPH_ALLOCATOR")}
+    assert _tunables_seen(env) == ALLOCATOR_TUNABLES
+    assert _tunables_seen({**env, "GLIBC_TUNABLES": "glibc.malloc.check=0"}) == (
+        "glibc.malloc.check=0"
+    )
+    assert _tunables_seen({**env, "SATGRAPH_ALLOCATOR": "default"}) == "None"

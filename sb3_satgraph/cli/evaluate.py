@@ -10,7 +10,7 @@ import argparse
 import ast
 import sys
 
-from sb3_satgraph.cli import fail
+from sb3_satgraph.cli import fail, restart_with_tuned_allocator
 from sb3_satgraph.evaluation.scenarios import SCENARIOS
 
 
@@ -40,6 +40,8 @@ def parse_overrides(items: list[str]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:  # started as a command, not called from Python
+        restart_with_tuned_allocator()
     parser = argparse.ArgumentParser(
         prog="satgraph-eval",
         description=__doc__,

@@ -22,6 +22,8 @@ from typing import Any
 
 import yaml
 
+from sb3_satgraph.cli import restart_with_tuned_allocator
+
 
 def _literal(text: str) -> Any:
     try:
@@ -93,6 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:  # started as a command, not called from Python
+        restart_with_tuned_allocator()
     parser = build_parser()
     args = parser.parse_args(argv)
     from sb3_satgraph.training.imitation import ImitationConfig, imitate, read_log

@@ -30,6 +30,7 @@ from typing import Any
 
 import yaml
 
+from sb3_satgraph.cli import restart_with_tuned_allocator
 from sb3_satgraph.training.zoo import (
     check_resume_env,
     continue_step_count,
@@ -252,6 +253,8 @@ def _nothing() -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    if argv is None:  # started as a command, not called from Python
+        restart_with_tuned_allocator()
     argv = list(sys.argv[1:] if argv is None else argv)
     state: dict[str, Any] = {"setup_done": False}
     restore: Callable[[], None] = _nothing
