@@ -200,6 +200,11 @@ class HeteroGraphEncoder(nn.Module):
         batch, num_graphs = data[PLACE].batch, data.num_graphs
         neighbors, neighbor_mask = data.neighbor_index, data.neighbor_mask
         place, abstract = data[PLACE].x, data[ABSTRACT].x
+        # The neighbours' rows of the current place embeddings, the attention's keys. After
+        # layer 1 they are recomputed from layer 1's input rows (4 per sample) instead of
+        # gathered from its output: the gather's backward would scatter into a zero
+        # place-sized gradient.
+        neighbor_rows = _gather_rows(place, neighbors)
         for depth, layer in enumerate(self.layers):
             gcn = layer.convs[PLACE_TO_PLACE]
             spread = _gcn_spread(adjacency, place)
@@ -207,10 +212,12 @@ class HeteroGraphEncoder(nn.Module):
                 if NEIGHBOR_TO_ABSTRACT in layer.convs:
                     gat = layer.convs[NEIGHBOR_TO_ABSTRACT]
                     abstract = th.relu(
-                        _neighbour_attention(
-                            gat, _gather_rows(place, neighbors), neighbor_mask, abstract
-                        )
+                        _neighbour_attention(gat, neighbor_rows, neighbor_mask, abstract)
                     )
+                if depth == 0:
+                    neighbor_rows = th.relu(_gcn_linear(gcn, _gather_rows(spread, neighbors)))
+                else:
+                    neighbor_rows = None  # layer 3 attends to every place, not the neighbours
                 place = _gcn_linear(gcn, spread).relu_()  # in place: addmm keeps no output
             else:
                 abstract = _global_attention(layer.convs[PLACE_TO_ABSTRACT], place, batch, abstract)
