@@ -41,6 +41,9 @@ MAX_BELIEF_ENTRIES = 50_000_000
 MAX_FOV_NODES = 4096
 MAX_FOV_ENTRIES = 25_000_000
 MAX_STEPS = 1_000_000
+#: The largest team (``num_robots``, MODEL.md 11): every robot adds one sensing and, in the
+#: team env, one observation per step.
+MAX_ROBOTS = 64
 
 # Thesis section 4.2.2 / MODEL.md 6: episode length of `search` and `sat` per lattice size.
 _MAX_STEPS_ANCHORS = {11: 200, 15: 800, 21: 2000}
@@ -168,6 +171,9 @@ class WorldConfig:
         Episode length, in [1, 10^6]; ``None`` picks :func:`default_max_steps`.
     position_scale : float
         Metres that the ``dx``, ``dy`` features are divided by (> 0).
+    num_robots : int
+        Robots of the team R, in [1, 64] (MODEL.md 11); 1 is the single robot of the
+        thesis. A map with fewer free nodes than R is refused at reset.
     """
 
     task: str = "sat"
@@ -189,6 +195,7 @@ class WorldConfig:
     h_term: float = 0.1
     max_steps: int | None = None
     position_scale: float = 77.0
+    num_robots: int = 1
     user_map: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -280,6 +287,10 @@ class WorldConfig:
         if pos_scale <= 0:
             raise ValueError(f"position_scale must be > 0 metres, got {pos_scale}")
         set_(self, "position_scale", pos_scale)
+        num_robots = _integer("num_robots", self.num_robots)
+        if not 1 <= num_robots <= MAX_ROBOTS:
+            raise ValueError(f"num_robots must be in [1, {MAX_ROBOTS}], got {num_robots}")
+        set_(self, "num_robots", num_robots)
         if self.max_steps is None:
             set_(self, "max_steps", default_max_steps(self.task, grid_size))
         else:

@@ -72,6 +72,11 @@ class RobotKnowledge:
         """The robot's node."""
         return self._world.robot
 
+    @property
+    def robots(self) -> np.ndarray:
+        """``(R,)`` node of every robot of the team, in robot order (``robots[0] == robot``)."""
+        return _read_only(self._world.robots)
+
     # --------------------------------------------------------------- what it knows
     @property
     def search_entropy(self) -> np.ndarray:

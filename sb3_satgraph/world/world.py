@@ -1,11 +1,14 @@
-"""The search-and-track world: state and dynamics of one episode (MODEL.md 1-6).
+"""The search-and-track world: state and dynamics of one episode (MODEL.md 1-6, 11).
 
 Independent of Gymnasium: :class:`SearchTrackWorld` is driven by ``reset(seed)`` and
-``step(action)``; :mod:`sb3_satgraph.envs` wraps it into an environment.
+``step(action)``; :mod:`sb3_satgraph.envs` wraps it into an environment. With
+``num_robots > 1`` a team of robots moves at once and shares one search map and one set of
+beliefs (MODEL.md 11).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,16 +27,24 @@ _STREAMS = ("map", "scenario", "targets", "detection")
 
 @dataclass(frozen=True)
 class StepResult:
-    """Outcome of one :meth:`SearchTrackWorld.step`."""
+    """Outcome of one :meth:`SearchTrackWorld.step`.
+
+    ``invalid_action`` is true when any robot's move was masked; ``invalid_actions`` holds
+    the flag of each robot, in robot order.
+    """
 
     reward: float
     terminated: bool
     truncated: bool
     invalid_action: bool
+    invalid_actions: tuple[bool, ...] = ()
 
 
 class SearchTrackWorld:
-    """One robot searching for and tracking random-walking targets on a lattice graph.
+    """Robots searching for and tracking random-walking targets on a lattice graph.
+
+    One robot by default (the thesis); ``config.num_robots`` robots form a team that moves
+    at once, senses with the union of its fields of view and shares the maps (MODEL.md 11).
 
     Parameters
     ----------
@@ -44,8 +55,10 @@ class SearchTrackWorld:
     ----------
     graph : LatticeGraph
         This episode's graph (rebuilt on every reset for generated maps).
+    robots : numpy.ndarray
+        ``(R,)`` int64 node of each robot, in robot order.
     robot : int
-        The robot's node.
+        The first robot's node, ``robots[0]`` (the robot, when R = 1); settable.
     targets : numpy.ndarray
         ``(M,)`` true nodes of the targets.
     known : numpy.ndarray
@@ -57,7 +70,7 @@ class SearchTrackWorld:
     belief_entropies : numpy.ndarray
         ``(M,)`` entropy of each belief in bits (0 for undiscovered targets).
     fov_nodes : numpy.ndarray
-        Nodes seen at the last sensing.
+        Nodes seen at the last sensing, sorted: the union of the robots' fields of view.
     detected_at : numpy.ndarray
         ``(M,)`` node where each target was detected at the last sensing, -1 if not.
     t : int
@@ -99,11 +112,16 @@ class SearchTrackWorld:
             self.graph = LatticeGraph(occupied, cfg.resolution)
             self._fov = field_of_view(self.graph, cfg.sensor_range, cfg.line_of_sight)
         n = self.graph.num_nodes
+        if n < cfg.num_robots:
+            raise ValueError(
+                f"num_robots={cfg.num_robots} needs as many distinct free start nodes, but "
+                f"this map has only {n} free nodes"
+            )
 
         scenario = rngs["scenario"]
         low, high = cfg.num_targets
         self.num_targets = int(scenario.integers(low, high + 1))
-        self.robot = int(scenario.integers(n))
+        first_robot = int(scenario.integers(n))
         self.search_init = cfg.search_init
         if cfg.search_init == "mixed":
             self.search_init = ("sparse", "dense")[int(scenario.integers(2))]
@@ -114,6 +132,7 @@ class SearchTrackWorld:
             self.search_entropy = np.ones(n)
         else:
             self.search_entropy = (scenario.random(n) < cfg.sparse_density).astype(np.float64)
+        self.robots = self._start_nodes(scenario, first_robot, n)
 
         m = self.num_targets
         self.targets = self._target_rng.integers(n, size=m).astype(np.int64)
@@ -135,18 +154,48 @@ class SearchTrackWorld:
         self._sense()
         self.search_entropy_total = float(self.search_entropy.sum())
 
+    def _start_nodes(self, scenario: np.random.Generator, first: int, n: int) -> np.ndarray:
+        """``(R,)`` distinct start nodes: ``first``, then the other robots' (MODEL.md 11).
+
+        Robots 1 .. R-1 are drawn last from the scenario stream, after the search map, so
+        that a seed gives the same map, targets, search map and first start whatever R is.
+        Each draws uniform nodes until it hits one no earlier robot holds (rejection): the
+        starts are uniform over ordered tuples of distinct nodes. R = 1 draws nothing.
+        """
+        robots = [first]
+        while len(robots) < self.config.num_robots:
+            node = int(scenario.integers(n))
+            if node not in robots:
+                robots.append(node)
+        return np.array(robots, dtype=np.int64)
+
+    @property
+    def robot(self) -> int:
+        """The first robot's node (the robot of a single-robot world)."""
+        return int(self.robots[0])
+
+    @robot.setter
+    def robot(self, node: int) -> None:
+        self.robots[0] = node
+
     # ------------------------------------------------------------------------------ step
-    def step(self, action: int | Action) -> StepResult:
-        """Advance one robot move (an :class:`~sb3_satgraph.world.graph.Action`), in the
-        order of MODEL.md 2."""
+    def step(self, action: int | Action | Sequence[int]) -> StepResult:
+        """Advance one move of every robot, in the order of MODEL.md 2 and 11.
+
+        Parameters
+        ----------
+        action : int or sequence of int
+            An :class:`~sb3_satgraph.world.graph.Action` (one robot), or one per robot in
+            robot order (any R). A masked move leaves that robot in place.
+        """
         cfg = self.config
         search_before = self.search_entropy_total
         track_before = self.track_entropy_total
 
-        nxt = int(self.graph.neighbors[self.robot, action])
+        moves = self._moves(action)
+        nxt = self.graph.neighbors[self.robots, moves]
         invalid = nxt < 0
-        if not invalid:
-            self.robot = nxt
+        self.robots = np.where(invalid, self.robots, nxt)
 
         if (self.t + 1) % cfg.n_vel == 0:
             self._target_tick()
@@ -161,7 +210,26 @@ class SearchTrackWorld:
             reward += cfg.w_track * (track_before - self.track_entropy_total)
         terminated = not cfg.has_track and bool(self.search_entropy.max() < cfg.h_term)
         truncated = not terminated and self.t >= cfg.max_steps
-        return StepResult(reward * cfg.reward_scale, terminated, truncated, bool(invalid))
+        flags = tuple(invalid.tolist())
+        return StepResult(reward * cfg.reward_scale, terminated, truncated, any(flags), flags)
+
+    def _moves(self, action: int | Action | Sequence[int]) -> np.ndarray:
+        """``(R,)`` int64 directions from ``step``'s argument (shape checked, not values:
+        the envs validate their actions)."""
+        r = self.config.num_robots
+        moves = np.asarray(action, dtype=np.int64)
+        if moves.ndim == 0:
+            if r != 1:
+                raise ValueError(
+                    f"num_robots={r}: step takes a sequence of {r} actions, one per robot, "
+                    f"got the single action {action!r}"
+                )
+            return moves.reshape(1)
+        if moves.shape != (r,):
+            raise ValueError(
+                f"num_robots={r}: step takes one action per robot, shape ({r},), got {action!r}"
+            )
+        return moves
 
     def _target_tick(self) -> None:
         draws = self._target_rng.integers(5, size=self.num_targets)
@@ -185,18 +253,28 @@ class SearchTrackWorld:
 
     def _sense(self) -> None:
         self._gain_cache: dict[tuple[float, float], np.ndarray] = {}  # the state changes
-        fov = self._fov
-        self.fov_nodes = fov.indices[fov.indptr[self.robot] : fov.indptr[self.robot + 1]]
+        fov, robots = self._fov, self.robots
+        views = [fov.indices[fov.indptr[k] : fov.indptr[k + 1]] for k in robots]
+        # The team's view F is the union of the robots' (one robot: its own row, sorted).
+        self.fov_nodes = views[0] if len(views) == 1 else np.unique(np.concatenate(views))
+        # covers[i, j]: target j lies in robot i's view.
         if self._fov_dense is not None:
-            seen = self._fov_dense[self.robot, self.targets]
+            covers = self._fov_dense[robots[:, None], self.targets[None, :]]
         else:
+            covers = np.zeros((len(robots), self.num_targets), dtype=bool)
             in_view = np.zeros(self.graph.num_nodes, dtype=bool)
-            in_view[self.fov_nodes] = True
-            seen = in_view[self.targets]
+            for i, view in enumerate(views):
+                in_view[view] = True
+                covers[i] = in_view[self.targets]
+                in_view[view] = False
         if self.config.p_detect < 1.0:
-            # One draw per target every step, whether in view or not, keeps the stream
-            # aligned across agents (common random numbers for detection too).
-            seen &= self._detection_rng.random(self.num_targets) < self.config.p_detect
+            # One draw per robot and target every step, whether in view or not, keeps the
+            # stream aligned across agents (common random numbers for detection too). Row i
+            # holds robot i's draws: the same numbers as R calls of random(M) in robot order.
+            draws = self._detection_rng.random((len(robots), self.num_targets))
+            covers &= draws < self.config.p_detect
+        # Detected when at least one robot covering the target detects it.
+        seen = covers.any(axis=0)
         self.detected_at = detected_at = np.where(seen, self.targets, -1)
         self.search_entropy[self.fov_nodes] = 0.0
         self.known |= seen
@@ -226,14 +304,16 @@ class SearchTrackWorld:
             self._fov_dense = self._fov.toarray()
         return self._fov_dense
 
-    def action_mask(self) -> np.ndarray:
-        """``(4,)`` bool, true for each direction with a free neighbour."""
-        return self.graph.neighbors[self.robot] >= 0
+    def action_mask(self, robot: int = 0) -> np.ndarray:
+        """``(4,)`` bool, true for each direction with a free neighbour of robot ``robot``
+        (an index in robot order; the first robot by default)."""
+        return self.graph.neighbors[self.robots[robot]] >= 0
 
     def viewpoint_gains(self, w_search: float = 1.0, w_track: float = 1.0) -> np.ndarray:
         """``(N,)`` expected entropy (bits) one sensing from each node would remove, now.
 
-        Search: the search entropy in that node's view. Tracking: each discovered
+        The same for every robot (it depends on the shared maps, not on where the robots
+        are). Search: the search entropy in that node's view. Tracking: each discovered
         target's expected information gain
         (:func:`~sb3_satgraph.world.model.expected_entropy_after_sensing`). Weighted by
         ``w_search`` / ``w_track``; the greedy planner and the ``view_gain`` observation
