@@ -1,4 +1,12 @@
-"""The padded graph observation of MODEL.md 7: a ``Dict`` of fixed-shape ``Box`` es.
+"""The padded graph observation of MODEL.md 7 and 11: a ``Dict`` of fixed-shape ``Box`` es.
+
+The columns of ``x``, in this order (:func:`feature_columns`):
+
+1. the thesis's six, :data:`NODE_FEATURES`;
+2. with a team (``num_robots > 1``, MODEL.md 11) one more, :data:`TEAM_FEATURE`: the
+   number of the *other* robots on the node (absent for one robot, so a single-robot
+   model is never fed a column it does not know);
+3. the extra channels asked for (``observation_channels``), in the order asked for.
 
 Only ``Box`` spaces: SB3 one-hot encodes ``Discrete`` / ``MultiDiscrete`` observations,
 which would wreck an edge index. Every value is float32; node indices are small integers,
@@ -12,7 +20,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from sb3_satgraph.world.config import MAX_LATTICE_POINTS, WorldConfig, _integer
+from sb3_satgraph.world.config import MAX_LATTICE_POINTS, MAX_ROBOTS, WorldConfig, _integer
 from sb3_satgraph.world.graph import MAX_HOP_NODES
 from sb3_satgraph.world.world import SearchTrackWorld
 
@@ -21,8 +29,15 @@ NODE_FEATURES = ("is_robot", "search_entropy", "target_xi", "is_abstract", "dx",
 NUM_NODE_FEATURES = len(NODE_FEATURES)
 IS_ROBOT, SEARCH_ENTROPY, TARGET_XI, IS_ABSTRACT, DX, DY = range(NUM_NODE_FEATURES)
 
-#: Optional extra node columns (MODEL.md 7), appended after the thesis's six in the order
-#: asked for. None is on by default: the thesis observation stays the env's default.
+#: The team column (MODEL.md 11): other robots on the node, from the observing robot's
+#: side. Present only when ``num_robots > 1``, right after the thesis's six columns.
+TEAM_FEATURE = "other_robots"
+#: Index of :data:`TEAM_FEATURE` in ``x`` when it is present.
+OTHER_ROBOTS = NUM_NODE_FEATURES
+
+#: Optional extra node columns (MODEL.md 7), appended after the thesis's six (and the team
+#: column, when there is one) in the order asked for. None is on by default: the thesis
+#: observation stays the env's default.
 #:
 #: ``belief_mass``  sum_j p_jk over discovered targets: where the tracked mass is, which
 #:                  ``target_xi`` (support only) does not say.
@@ -74,6 +89,30 @@ def parse_channels(value) -> tuple[str, ...]:
             f"observation_channels must be distinct names from {EXTRA_CHANNELS}, got {value!r}"
         )
     return names
+
+
+def has_team_column(config: WorldConfig) -> bool:
+    """Whether observations of ``config``'s world carry :data:`TEAM_FEATURE` (R > 1)."""
+    return config.num_robots > 1
+
+
+def feature_columns(channels: tuple[str, ...] = (), team_column: bool = False) -> tuple[str, ...]:
+    """Names of the columns of ``x``, in order: the layout of the node features.
+
+    Parameters
+    ----------
+    channels : tuple of str
+        Extra channels of :data:`EXTRA_CHANNELS`, in the order asked for.
+    team_column : bool
+        Whether :data:`TEAM_FEATURE` is present (a team of more than one robot).
+
+    Returns
+    -------
+    tuple of str
+        :data:`NODE_FEATURES`, then :data:`TEAM_FEATURE` if ``team_column``, then
+        ``channels``.
+    """
+    return (*NODE_FEATURES, *((TEAM_FEATURE,) if team_column else ()), *channels)
 
 
 def default_max_nodes(grid_size: int) -> int:
@@ -214,17 +253,19 @@ def check_observation_bounds(
 
 
 def observation_space(
-    max_nodes: int, max_edges: int, channels: tuple[str, ...] = ()
+    max_nodes: int, max_edges: int, channels: tuple[str, ...] = (), team_column: bool = False
 ) -> spaces.Dict:
-    """The observation space for a given padding and set of extra channels.
+    """The observation space for a given padding, set of extra channels and team column.
 
-    Its bounds do not depend on the map, so two environments with the same padding have
-    equal spaces and a model trained on one loads on the other.
+    Its bounds do not depend on the map (nor on the team's size), so two environments with
+    the same padding and columns have equal spaces and a model trained on one loads on the
+    other. The columns of ``x`` are :func:`feature_columns`.
     """
     off, xi = MAX_ABS_OFFSET, MAX_TARGET_XI
-    extra = [0.0] * len(channels)
-    x_low = np.tile(np.array([0, 0, 0, 0, -off, -off, *extra], dtype=np.float32), (max_nodes, 1))
-    high = [1, 1, xi, 1, off, off, *([MAX_CHANNEL_VALUE] * len(channels))]
+    team_low, team_high = ([0.0], [MAX_ROBOTS - 1]) if team_column else ([], [])
+    low = [0, 0, 0, 0, -off, -off, *team_low, *([0.0] * len(channels))]
+    high = [1, 1, xi, 1, off, off, *team_high, *([MAX_CHANNEL_VALUE] * len(channels))]
+    x_low = np.tile(np.array(low, dtype=np.float32), (max_nodes, 1))
     x_high = np.tile(np.array(high, dtype=np.float32), (max_nodes, 1))
     last = float(max_nodes - 1)
     f32 = np.float32
@@ -242,11 +283,13 @@ def observation_space(
 
 
 class ObservationBuilder:
-    """Serialises a :class:`SearchTrackWorld` into the padded observation.
+    """Serialises a :class:`SearchTrackWorld` into the padded observation of one robot.
 
     Free nodes take rows ``0 .. N-1`` in the graph's node order and the abstract node row
     ``N``; the rest is padding (all zeros, ``node_mask`` 0). Padded edges are ``(0, 0)``
-    with ``edge_mask`` 0.
+    with ``edge_mask`` 0. The columns of ``x`` are :func:`feature_columns`; ``is_robot``,
+    ``dx``, ``dy``, the team column, ``robot``, ``neighbors`` and ``action_mask`` are the
+    observing robot's (MODEL.md 11), everything else is the team's shared knowledge.
 
     Parameters
     ----------
@@ -255,7 +298,10 @@ class ObservationBuilder:
     position_scale : float
         Metres that ``dx``, ``dy`` are divided by.
     channels : tuple of str
-        Extra columns of :data:`EXTRA_CHANNELS`, in this order after the thesis's six.
+        Extra columns of :data:`EXTRA_CHANNELS`, in this order after the thesis's six (and
+        the team column).
+    team_column : bool
+        Add :data:`TEAM_FEATURE` (:func:`has_team_column`: for a team of R > 1 robots).
     """
 
     def __init__(
@@ -264,12 +310,15 @@ class ObservationBuilder:
         max_edges: int,
         position_scale: float,
         channels: tuple[str, ...] = (),
+        team_column: bool = False,
     ) -> None:
         self.max_nodes = max_nodes
         self.max_edges = max_edges
         self.position_scale = position_scale
         self.channels = parse_channels(channels)
-        self.num_features = NUM_NODE_FEATURES + len(self.channels)
+        self.team_column = bool(team_column)
+        self.num_features = len(feature_columns(self.channels, self.team_column))
+        self._first_channel = NUM_NODE_FEATURES + int(self.team_column)
         self._graph = None
 
     def attach(self, world: SearchTrackWorld) -> None:
@@ -303,16 +352,35 @@ class ObservationBuilder:
             # Per map, not per step: the discount of a gain g hops away.
             self._reach_discount = 1.0 / (1.0 + graph.hop_distances.astype(np.float64))
 
-    def build(self, world: SearchTrackWorld) -> dict[str, np.ndarray]:
-        """A fresh observation dict (no array is shared with an earlier one)."""
-        n, robot = self._n, world.robot
+    def build(self, world: SearchTrackWorld, robot: int = 0) -> dict[str, np.ndarray]:
+        """A fresh observation dict of robot ``robot`` (an index in robot order; no array
+        is shared with an earlier one)."""
+        return self._robot_view(world, self._shared_features(world), robot)
+
+    def build_all(self, world: SearchTrackWorld) -> list[dict[str, np.ndarray]]:
+        """The observation of every robot, in robot order (the shared columns, channels
+        included, are computed once)."""
+        shared = self._shared_features(world)
+        return [self._robot_view(world, shared.copy(), i) for i in range(len(world.robots))]
+
+    def _shared_features(self, world: SearchTrackWorld) -> np.ndarray:
+        """``x`` with the columns every robot shares filled: the fused maps and channels."""
+        n = self._n
         x = self._template_x.copy()
-        x[robot, IS_ROBOT] = 1.0
         x[:n, SEARCH_ENTROPY] = world.search_entropy
         x[:n, TARGET_XI] = world.target_xi()
-        x[:n, DX : DY + 1] = self._positions - self._positions[robot]
         if self.channels:
             self._fill_channels(world, x[:n])
+        return x
+
+    def _robot_view(self, world: SearchTrackWorld, x: np.ndarray, index: int) -> dict:
+        """Fill robot ``index``'s own columns of ``x`` (modified) and wrap the dict."""
+        n, robot = self._n, int(world.robots[index])
+        x[robot, IS_ROBOT] = 1.0
+        x[:n, DX : DY + 1] = self._positions - self._positions[robot]
+        if self.team_column:
+            x[:n, OTHER_ROBOTS] = np.bincount(world.robots, minlength=n)
+            x[robot, OTHER_ROBOTS] -= 1.0  # the others: not the observing robot itself
         neighbors = self._neighbors[robot].copy()
         return {
             "x": x,
@@ -327,7 +395,7 @@ class ObservationBuilder:
     def _fill_channels(self, world: SearchTrackWorld, x: np.ndarray) -> None:
         cfg = world.config
         gains = None
-        for column, name in enumerate(self.channels, start=NUM_NODE_FEATURES):
+        for column, name in enumerate(self.channels, start=self._first_channel):
             if name == "belief_mass":
                 x[:, column] = world.beliefs.sum(axis=0)  # undiscovered rows are 0
                 continue

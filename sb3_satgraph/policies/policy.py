@@ -22,7 +22,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from sb3_satgraph.envs.observation import NUM_NODE_FEATURES, OBSERVATION_KEYS, parse_channels
+from sb3_satgraph.envs.observation import OBSERVATION_KEYS, feature_columns, parse_channels
 from sb3_satgraph.policies.decode import decode_observation
 from sb3_satgraph.policies.networks import SATGraphNetwork
 from sb3_satgraph.world.graph import Action
@@ -43,6 +43,10 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         The env's extra observation channels (its ``observation_channels``); their count
         must match the width of ``x``. Saved with the model, so an evaluation builds the
         env this model needs.
+    team_column : bool
+        Whether ``x`` carries the team column (other robots on the node, MODEL.md 11):
+        true for the observations of a team env with ``num_robots > 1``. Saved with the
+        model like ``observation_channels``.
     """
 
     def __init__(
@@ -53,16 +57,22 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         heads: int = 1,
         abstract_input: str = "constant",
         observation_channels: Any = (),
+        team_column: bool = False,
     ) -> None:
         super().__init__(observation_space, features_dim=NUM_ACTIONS + hidden_dim)
         self.observation_channels = parse_channels(observation_channels)
+        if not isinstance(team_column, (bool, np.bool_)):
+            raise ValueError(f"team_column must be True or False, got {team_column!r}")
+        self.team_column = bool(team_column)
         in_dim = observation_space["x"].shape[-1]
-        if in_dim != NUM_NODE_FEATURES + len(self.observation_channels):
+        columns = feature_columns(self.observation_channels, self.team_column)
+        if in_dim != len(columns):
             raise ValueError(
-                f"observation_channels={self.observation_channels} does not match the "
-                f"observation: x has {in_dim} columns, expected "
-                f"{NUM_NODE_FEATURES + len(self.observation_channels)}; pass the env's "
-                "observation_channels in policy_kwargs"
+                f"observation_channels={self.observation_channels} and "
+                f"team_column={self.team_column} do not match the observation: x has "
+                f"{in_dim} columns, expected {len(columns)} {columns}; pass the env's "
+                "observation_channels, and team_column=True for a team env with "
+                "num_robots > 1, in policy_kwargs"
             )
         self.network = SATGraphNetwork(gnn, hidden_dim, heads, in_dim, abstract_input)
 
@@ -109,7 +119,7 @@ class _GraphPolicyMixin:
     ) -> dict[str, Any]:
         extra = {
             key: kwargs.pop(key)
-            for key in ("abstract_input", "observation_channels")
+            for key in ("abstract_input", "observation_channels", "team_column")
             if key in kwargs
         }
         _check_spaces(observation_space, action_space)
@@ -192,9 +202,10 @@ class SATGraphPolicy(_GraphPolicyMixin, ActorCriticPolicy):
         Attention heads of the GATv2Conv layers.
     **kwargs
         ``abstract_input`` (``"constant"``, the thesis, or ``"pooled"``) and
-        ``observation_channels`` (the env's extra channels) go to
-        :class:`SATGraphExtractor`; other ``ActorCriticPolicy`` options (``ortho_init``,
-        ``optimizer_class``, ...) to SB3; ``net_arch`` is not used.
+        ``observation_channels`` (the env's extra channels) and ``team_column`` (true for
+        a team env's observations) go to :class:`SATGraphExtractor`; other
+        ``ActorCriticPolicy`` options (``ortho_init``, ``optimizer_class``, ...) to SB3;
+        ``net_arch`` is not used.
     """
 
     def __init__(
