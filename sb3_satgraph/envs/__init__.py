@@ -1,9 +1,10 @@
-"""The Gymnasium environment and its registration."""
+"""The Gymnasium environment and its registration, and the PettingZoo team env."""
 
 from gymnasium.envs.registration import register, registry
 
 from sb3_satgraph.envs.observation import OBSERVATION_KEYS, observation_space, repad_observation
 from sb3_satgraph.envs.satgraph_env import SATGraphEnv
+from sb3_satgraph.envs.team import SATGraphTeamEnv
 from sb3_satgraph.envs.wrappers import RepadObservation
 
 _ENTRY_POINT = "sb3_satgraph.envs.satgraph_env:SATGraphEnv"
@@ -29,6 +30,7 @@ __all__ = [
     "OBSERVATION_KEYS",
     "RepadObservation",
     "SATGraphEnv",
+    "SATGraphTeamEnv",
     "observation_space",
     "register_envs",
     "repad_observation",

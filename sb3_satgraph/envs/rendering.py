@@ -2,12 +2,16 @@
 
 Drawn with numpy alone (a matplotlib figure per frame would cost ~50 ms): the map with
 north up (obstacles dark grey), the search-entropy heat map on free cells (pale = 0 bits,
-red = 1 bit), the belief mass as a blue overlay, the field of view outlined in black, the
-robot as a white disc (its recent trail as grey dots) and the true targets as green
-(discovered) or magenta (undiscovered) diamonds.
+red = 1 bit), the belief mass as a blue overlay, the field of view outlined in black (a
+team's: the union of its robots'), every robot as a disc (the first white, the others in
+:data:`ROBOT_COLORS`; recent trails as grey dots) and the true targets as green
+(discovered) or magenta (undiscovered) diamonds. One renderer serves the single-robot env
+and the team env.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -16,7 +20,13 @@ from sb3_satgraph.world.world import SearchTrackWorld
 _OBSTACLE = np.array([40, 40, 46], dtype=np.float64)
 _BELIEF = np.array([30, 144, 255], dtype=np.float64)
 _FOV = np.array([0, 0, 0], dtype=np.uint8)
-_ROBOT = np.array([255, 255, 255], dtype=np.uint8)
+#: Fill of robot i's disc: ``ROBOT_COLORS[i % len(ROBOT_COLORS)]``. The first is white
+#: (a single robot looks as it always did); the others are light colours apart from the
+#: heat map's yellow-red, the belief blue and the targets' green and magenta.
+ROBOT_COLORS = np.array(
+    [[255, 255, 255], [0, 229, 255], [190, 150, 255], [170, 170, 170], [255, 180, 220]],
+    dtype=np.uint8,
+)
 _ROBOT_EDGE = np.array([0, 0, 0], dtype=np.uint8)
 _TARGET_KNOWN = np.array([0, 190, 60], dtype=np.uint8)
 _TARGET_UNKNOWN = np.array([230, 0, 230], dtype=np.uint8)
@@ -55,8 +65,19 @@ class Renderer:
         top = (grid_size - 1 - row) * self.cell
         return slice(top, top + self.cell), slice(col * self.cell, (col + 1) * self.cell)
 
-    def render(self, world: SearchTrackWorld, trail: list[int] | None = None) -> np.ndarray:
-        """The current frame; ``trail`` (robot nodes, oldest first) is drawn as dots."""
+    def render(
+        self, world: SearchTrackWorld, trails: Sequence[Sequence[int]] | None = None
+    ) -> np.ndarray:
+        """The current frame.
+
+        Parameters
+        ----------
+        world : SearchTrackWorld
+            The world to draw, with all its robots.
+        trails : sequence of sequences of int, optional
+            Per robot (in robot order, possibly fewer), its recent nodes, oldest first and
+            the current node last; all but the last are drawn as dots.
+        """
         graph = world.graph
         g, c = graph.grid_size, self.cell
         colors = np.tile(_OBSTACLE, (g, g, 1))
@@ -79,11 +100,14 @@ class Renderer:
             color = _TARGET_KNOWN if world.known[j] else _TARGET_UNKNOWN
             image[rs, cs][self._diamond] = color
 
-        for node in (trail or [])[:-1]:
-            rs, cs = self._cell_slice(g, rows[node], cols[node])
-            image[rs, cs][self._dot] = _TRAIL
+        for trail in trails or ():
+            for node in list(trail)[:-1]:
+                rs, cs = self._cell_slice(g, rows[node], cols[node])
+                image[rs, cs][self._dot] = _TRAIL
 
-        rs, cs = self._cell_slice(g, rows[world.robot], cols[world.robot])
-        image[rs, cs][self._disc_edge] = _ROBOT_EDGE
-        image[rs, cs][self._disc] = _ROBOT
+        # Robots sharing a node: the last in robot order is drawn on top.
+        for i, node in enumerate(world.robots):
+            rs, cs = self._cell_slice(g, rows[node], cols[node])
+            image[rs, cs][self._disc_edge] = _ROBOT_EDGE
+            image[rs, cs][self._disc] = ROBOT_COLORS[i % len(ROBOT_COLORS)]
         return image

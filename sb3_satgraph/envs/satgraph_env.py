@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -32,6 +33,119 @@ RENDER_OPTIONS = ("render_mode", "render_cell_pixels")
 MAX_FRAME_PIXELS = 8192
 
 
+@dataclass(frozen=True)
+class EnvOptions:
+    """The validated options of a SATGraph env, single-robot or team
+    (:func:`resolve_env_options`)."""
+
+    config: WorldConfig
+    max_nodes: int
+    max_edges: int
+    observation_channels: tuple[str, ...]
+    render_cell_pixels: int
+
+
+def resolve_env_options(
+    world_options: dict[str, Any],
+    *,
+    max_nodes: int | None,
+    max_edges: int | None,
+    render_mode: str | None,
+    render_modes: list[str],
+    render_cell_pixels: Any,
+    observation_channels: Any,
+    team: bool,
+) -> EnvOptions:
+    """Check every option of an env, in the documented order, and resolve the defaults.
+
+    Both :class:`SATGraphEnv` and :class:`~sb3_satgraph.envs.team.SATGraphTeamEnv` take
+    the same options; this is their one check.
+
+    Parameters
+    ----------
+    world_options : dict
+        Keyword options of :class:`~sb3_satgraph.world.WorldConfig`.
+    max_nodes, max_edges, render_cell_pixels, observation_channels
+        The env options as given (see :class:`SATGraphEnv`).
+    render_mode : str or None
+        The render mode asked for; must be ``None`` or one of ``render_modes``.
+    render_modes : list of str
+        The render modes this env offers.
+    team : bool
+        Whether the env is the team env; the single-robot env refuses ``num_robots > 1``.
+
+    Raises
+    ------
+    ValueError
+        Naming the first option found invalid.
+    """
+    unknown = set(world_options) - set(WORLD_OPTIONS)
+    if unknown:
+        raise ValueError(
+            f"unknown option(s) {sorted(unknown)}; allowed: "
+            f"{sorted((*ENV_OPTIONS, *RENDER_OPTIONS))}"
+        )
+    config = WorldConfig(**world_options)
+    if not team and config.num_robots > 1:
+        raise ValueError(
+            f"num_robots={config.num_robots}: SATGraphEnv is the single-robot env; a team "
+            "of robots is sb3_satgraph.envs.SATGraphTeamEnv (a PettingZoo ParallelEnv)"
+        )
+    if render_mode is not None and render_mode not in render_modes:
+        raise ValueError(f"render_mode must be None or one of {render_modes}, got {render_mode!r}")
+    # The observation module owns its layout: padding, and the bounds of the features.
+    max_nodes, max_edges, need_nodes = resolve_padding(config, max_nodes, max_edges)
+    channels = check_observation_bounds(config, need_nodes, observation_channels)
+    cell_pixels = _integer("render_cell_pixels", render_cell_pixels)
+    if cell_pixels < 4:
+        raise ValueError(f"render_cell_pixels must be >= 4, got {cell_pixels}")
+    g = config.grid_size
+    if cell_pixels * g > MAX_FRAME_PIXELS:
+        raise ValueError(
+            f"render_cell_pixels={cell_pixels} on a {g}x{g} map gives frames wider "
+            f"than {MAX_FRAME_PIXELS} pixels"
+        )
+    return EnvOptions(config, max_nodes, max_edges, channels, cell_pixels)
+
+
+def check_action(action: Any) -> int:
+    """``action`` as a direction 0..3 (an :class:`~sb3_satgraph.world.graph.Action`).
+
+    Raises
+    ------
+    ValueError
+        If ``action`` is not an integer in 0..3 (integral floats and 0-d arrays pass).
+    """
+    try:
+        direction = int(action)
+    except (TypeError, ValueError):
+        raise ValueError(f"action must be an integer in 0..3, got {action!r}") from None
+    if not 0 <= direction < len(Action) or direction != action:
+        raise ValueError(f"action must be an integer in 0..3, got {action!r}")
+    return direction
+
+
+def world_info(world: SearchTrackWorld, invalid_action: bool, robot: int = 0) -> dict[str, Any]:
+    """The ``info`` dict of MODEL.md 6 for robot ``robot`` (an index in robot order).
+
+    ``targets`` is padded to the config's largest target count: a vector env stacks every
+    info value into one array, so its shape must not change with the episode's count.
+    """
+    cells = world.graph.cells
+    targets = np.full((world.config.max_targets, 2), -1, dtype=np.int64)
+    targets[: world.num_targets] = cells[world.targets]
+    return {
+        "search_entropy": world.search_entropy_total,
+        "track_entropy": world.track_entropy_total,
+        "n_discovered": world.n_discovered,
+        "num_targets": world.num_targets,
+        "robot": cells[world.robots[robot]].copy(),
+        "targets": targets,
+        "invalid_action": invalid_action,
+        "step": world.t,
+    }
+
+
 class SATGraphEnv(gym.Env):
     """Search for and track moving targets on the lattice graph of a map.
 
@@ -57,7 +171,8 @@ class SATGraphEnv(gym.Env):
         :data:`~sb3_satgraph.envs.observation.EXTRA_CHANNELS` (``belief_mass``,
         ``view_gain``, ``reach_gain``); none by default (the thesis observation).
     **world_options
-        Forwarded to :class:`~sb3_satgraph.world.WorldConfig`.
+        Forwarded to :class:`~sb3_satgraph.world.WorldConfig`. ``num_robots`` must be 1:
+        a team is :class:`~sb3_satgraph.envs.team.SATGraphTeamEnv`.
 
     Notes
     -----
@@ -89,27 +204,20 @@ class SATGraphEnv(gym.Env):
         observation_channels: Any = (),
         **world_options: Any,
     ) -> None:
-        unknown = set(world_options) - set(WORLD_OPTIONS)
-        if unknown:
-            raise ValueError(
-                f"unknown option(s) {sorted(unknown)}; allowed: "
-                f"{sorted((*ENV_OPTIONS, *RENDER_OPTIONS))}"
-            )
-        self.config = WorldConfig(**world_options)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be None or one of {self.metadata['render_modes']}, "
-                f"got {render_mode!r}"
-            )
+        options = resolve_env_options(
+            world_options,
+            max_nodes=max_nodes,
+            max_edges=max_edges,
+            render_mode=render_mode,
+            render_modes=self.metadata["render_modes"],
+            render_cell_pixels=render_cell_pixels,
+            observation_channels=observation_channels,
+            team=False,
+        )
+        self.config = options.config
         self.render_mode = render_mode
-        g = self.config.grid_size
-        # The observation module owns its layout: padding, and the bounds of the features.
-        self.max_nodes, self.max_edges, need_nodes = resolve_padding(
-            self.config, max_nodes, max_edges
-        )
-        self.observation_channels = check_observation_bounds(
-            self.config, need_nodes, observation_channels
-        )
+        self.max_nodes, self.max_edges = options.max_nodes, options.max_edges
+        self.observation_channels = options.observation_channels
         self.world = SearchTrackWorld(self.config)
         self._builder = ObservationBuilder(
             self.max_nodes, self.max_edges, self.config.position_scale, self.observation_channels
@@ -118,14 +226,7 @@ class SATGraphEnv(gym.Env):
             self.max_nodes, self.max_edges, self.observation_channels
         )
         self.action_space = gym.spaces.Discrete(len(Action))
-        self._cell_pixels = _integer("render_cell_pixels", render_cell_pixels)
-        if self._cell_pixels < 4:
-            raise ValueError(f"render_cell_pixels must be >= 4, got {self._cell_pixels}")
-        if self._cell_pixels * g > MAX_FRAME_PIXELS:
-            raise ValueError(
-                f"render_cell_pixels={self._cell_pixels} on a {g}x{g} map gives frames wider "
-                f"than {MAX_FRAME_PIXELS} pixels"
-            )
+        self._cell_pixels = options.render_cell_pixels
         self._renderer = None
         self._figure = None
         self._started = False
@@ -152,13 +253,7 @@ class SATGraphEnv(gym.Env):
         """Move the robot one edge (MODEL.md 2)."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        try:
-            direction = int(action)
-        except (TypeError, ValueError):
-            raise ValueError(f"action must be an integer in 0..3, got {action!r}") from None
-        if not 0 <= direction < len(Action) or direction != action:
-            raise ValueError(f"action must be an integer in 0..3, got {action!r}")
-        result = self.world.step(direction)
+        result = self.world.step(check_action(action))
         self._invalid = result.invalid_action
         self._trail.append(self.world.robot)
         del self._trail[: -self.TRAIL_LENGTH]
@@ -187,7 +282,7 @@ class SATGraphEnv(gym.Env):
             from sb3_satgraph.envs.rendering import Renderer
 
             self._renderer = Renderer(self._cell_pixels)
-        frame = self._renderer.render(self.world, self._trail)
+        frame = self._renderer.render(self.world, [self._trail])
         if self.render_mode == "rgb_array":
             return frame
         self._show(frame)
@@ -215,19 +310,4 @@ class SATGraphEnv(gym.Env):
         plt.pause(1.0 / self.metadata["render_fps"])
 
     def _info(self) -> dict[str, Any]:
-        world = self.world
-        cells = world.graph.cells
-        # Padded to the config's largest target count: a vector env stacks every info
-        # value into one array, so its shape must not change with the episode's count.
-        targets = np.full((self.config.max_targets, 2), -1, dtype=np.int64)
-        targets[: world.num_targets] = cells[world.targets]
-        return {
-            "search_entropy": world.search_entropy_total,
-            "track_entropy": world.track_entropy_total,
-            "n_discovered": world.n_discovered,
-            "num_targets": world.num_targets,
-            "robot": cells[world.robot].copy(),
-            "targets": targets,
-            "invalid_action": self._invalid,
-            "step": world.t,
-        }
+        return world_info(self.world, self._invalid)
