@@ -1,0 +1,457 @@
+"""A team of robots (MODEL.md 11): world dynamics, observation, ParallelEnv and policy."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test
+
+from sb3_satgraph import SATGraphEnv
+from sb3_satgraph.envs import SATGraphTeamEnv
+from sb3_satgraph.envs.observation import (
+    DX,
+    DY,
+    IS_ABSTRACT,
+    IS_ROBOT,
+    NUM_NODE_FEATURES,
+    OTHER_ROBOTS,
+    TEAM_FEATURE,
+    ObservationBuilder,
+    feature_columns,
+    observation_space,
+)
+from sb3_satgraph.envs.rendering import ROBOT_COLORS
+from sb3_satgraph.world import SearchTrackWorld, WorldConfig
+
+from .conftest import make_world, random_valid_action
+
+#: Options that exercise every random stream: mixed search maps, missed detections, a
+#: target range, channels (the second config) and target ticks every other step.
+REPLAY_CONFIGS = [
+    dict(task="sat", num_targets=(1, 5), grid_size=11, p_detect=0.7, search_init="mixed"),
+    dict(
+        task="track",
+        num_targets=3,
+        grid_size=9,
+        n_vel=2,
+        p_detect=0.8,
+        observation_channels=("belief_mass", "view_gain", "reach_gain"),
+    ),
+    dict(task="search", num_targets=0, grid_size=9, search_init="sparse", max_steps=60),
+]
+
+
+def _action(mask: np.ndarray, rng: np.random.Generator, t: int) -> int:
+    # Now and then any direction, so that masked moves (invalid_action) are replayed too.
+    return int(rng.integers(4)) if t % 9 == 0 else random_valid_action(mask, rng)
+
+
+def _cell_node(world: SearchTrackWorld, row: int, col: int) -> int:
+    node = int(world.graph.node_of_cell[row, col])
+    assert node >= 0
+    return node
+
+
+def _streams(seed: int) -> dict[str, np.random.Generator]:
+    """The world's random streams for ``world.reset(seed)``, spawned as it spawns them."""
+    names = ("map", "scenario", "targets", "detection")
+    children = np.random.SeedSequence(seed).spawn(4)
+    return {name: np.random.default_rng(child) for name, child in zip(names, children, strict=True)}
+
+
+# ----------------------------------------------------------------------- (a) R = 1
+def _world_state(world: SearchTrackWorld) -> list[np.ndarray]:
+    return [
+        world.robots,
+        world.targets,
+        world.known,
+        world.search_entropy,
+        world.beliefs,
+        world.fov_nodes,
+        world.detected_at,
+    ]
+
+
+@pytest.mark.parametrize("options", REPLAY_CONFIGS[:1] + REPLAY_CONFIGS[2:])
+def test_world_with_one_robot_explicit_equals_the_default(options):
+    options = {k: v for k, v in options.items() if k != "observation_channels"}
+    default = SearchTrackWorld(WorldConfig(**options))
+    explicit = SearchTrackWorld(WorldConfig(num_robots=1, **options))
+    for seed in range(3):
+        default.reset(seed)
+        explicit.reset(seed)
+        rng = np.random.default_rng(seed)
+        for t in range(100):
+            for a, b in zip(_world_state(default), _world_state(explicit), strict=True):
+                assert a.dtype == b.dtype and np.array_equal(a, b)
+            action = _action(default.action_mask(), rng, t)
+            assert default.step(action) == explicit.step([action])  # int or sequence
+        assert default.robot == explicit.robot == explicit.robots[0]
+
+
+def test_one_robot_draws_its_start_and_detections_as_the_single_robot_world():
+    """R = 1: the start is the scenario stream's draw after the target count, and each
+    sensing takes exactly one detection uniform per target (MODEL.md 3, 11)."""
+    seed, m = 7, 4
+    world = make_world(seed, num_targets=m, grid_size=9, p_detect=0.6)
+    streams = _streams(seed)
+    streams["scenario"].integers(m, m + 1)
+    assert world.robot == int(streams["scenario"].integers(world.graph.num_nodes))
+    for step in range(5):
+        world.step(random_valid_action(world.action_mask(), np.random.default_rng(step)))
+    streams["detection"].random(m * 6)  # reset's sensing and five steps
+    assert world._detection_rng.random() == streams["detection"].random()
+
+
+def test_team_starts_are_distinct_and_keep_the_single_robot_episode():
+    """Robots 1.. are drawn after everything else: the first start, targets and search
+    map do not depend on R."""
+    options = dict(num_targets=(1, 6), grid_size=11, search_init="mixed", sparse_density=0.3)
+    for seed in range(10):
+        alone = make_world(seed, **options)
+        team = make_world(seed, num_robots=5, **options)
+        assert team.robots.shape == (5,) and team.robots.dtype == np.int64
+        assert len(set(team.robots.tolist())) == 5
+        assert team.robot == alone.robot
+        assert np.array_equal(team.targets, alone.targets)
+        assert team.search_init == alone.search_init
+        assert team.initial_search_entropy == alone.initial_search_entropy
+    # Every node can start every robot (no bias from the rejection).
+    counts = np.zeros((2, 4), dtype=int)
+    for seed in range(400):
+        world = make_world(seed, grid_size=2, obstacles="empty", num_targets=0, num_robots=2)
+        counts[0, world.robots[0]] += 1
+        counts[1, world.robots[1]] += 1
+        assert world.robots[0] != world.robots[1]
+    assert (counts > 60).all()
+
+
+def test_team_env_with_one_robot_equals_the_single_robot_env():
+    for options in REPLAY_CONFIGS:
+        single = SATGraphEnv(**options)
+        team = SATGraphTeamEnv(num_robots=1, **options)
+        assert team.possible_agents == ["robot_0"]
+        assert team.observation_space("robot_0") == single.observation_space
+        for seed in range(3):
+            obs, info = single.reset(seed=seed)
+            team_obs, team_infos = team.reset(seed=seed)
+            rng = np.random.default_rng(seed)
+            for t in range(100):
+                _assert_same_step(obs, info, team_obs["robot_0"], team_infos["robot_0"])
+                action = _action(obs["action_mask"], rng, t)
+                obs, reward, term, trunc, info = single.step(action)
+                team_obs, rewards, terms, truncs, team_infos = team.step({"robot_0": action})
+                assert (rewards, terms, truncs) == (
+                    {"robot_0": reward},
+                    {"robot_0": term},
+                    {"robot_0": trunc},
+                )
+                if term or trunc:
+                    assert team.agents == []
+                    _assert_same_step(obs, info, team_obs["robot_0"], team_infos["robot_0"])
+                    obs, info = single.reset()
+                    team_obs, team_infos = team.reset()
+
+
+def _assert_same_step(obs, info, team_obs, team_info):
+    assert obs.keys() == team_obs.keys()
+    for key in obs:
+        assert obs[key].dtype == team_obs[key].dtype
+        assert np.array_equal(obs[key], team_obs[key]), key
+    assert set(team_info) == set(info) | {"robots"}
+    for key in info:
+        assert type(info[key]) is type(team_info[key])
+        assert np.array_equal(info[key], team_info[key]), key
+    assert np.array_equal(team_info["robots"], info["robot"][None])
+
+
+# ------------------------------------------------------------- (b) ParallelEnv API
+@pytest.mark.parametrize("num_robots", [2, 3])
+def test_parallel_api(num_robots):
+    env = SATGraphTeamEnv(
+        num_robots=num_robots, grid_size=7, num_targets=(1, 3), max_steps=25, p_detect=0.8
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the API test warns about what it does not assert
+        parallel_api_test(env, num_cycles=60)
+
+
+def test_team_env_is_reproducible_and_every_robot_gets_the_team_reward():
+    env = SATGraphTeamEnv(num_robots=3, grid_size=9, num_targets=3, p_detect=0.7, max_steps=100)
+    runs = []
+    for _ in range(2):
+        obs, infos = env.reset(seed=11)
+        rng = np.random.default_rng(0)
+        trace = [obs, infos]
+        for _ in range(40):
+            actions = {a: random_valid_action(obs[a]["action_mask"], rng) for a in env.agents}
+            obs, rewards, terms, truncs, infos = env.step(actions)
+            assert len(set(rewards.values())) == 1
+            assert list(rewards) == env.possible_agents
+            trace += [obs, rewards, terms, truncs, infos]
+        runs.append(trace)
+    for a, b in zip(*runs, strict=True):
+        for agent in a:
+            left, right = a[agent], b[agent]
+            if isinstance(left, dict):
+                assert all(np.array_equal(left[k], right[k]) for k in left)
+            else:
+                assert left == right
+    world = env.world
+    for i, agent in enumerate(env.possible_agents):
+        assert np.array_equal(infos[agent]["robots"], world.graph.cells[world.robots])
+        assert np.array_equal(infos[agent]["robot"], world.graph.cells[world.robots[i]])
+        assert env.observation_space(agent).contains(obs[agent])
+        assert env.action_space(agent) is env.action_space(agent)
+    assert env.metadata["name"] == "satgraph_team_v0"
+
+
+def test_team_actions_are_checked():
+    env = SATGraphTeamEnv(num_robots=2, grid_size=5, num_targets=1)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({"robot_0": 0, "robot_1": 0})
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="missing \\['robot_1'\\]"):
+        env.step({"robot_0": 0})
+    with pytest.raises(ValueError, match="unknown \\['robot_7'\\]"):
+        env.step({"robot_0": 0, "robot_1": 0, "robot_7": 0})
+    with pytest.raises(ValueError, match="0..3"):
+        env.step({"robot_0": 0, "robot_1": 4})
+
+
+def test_render_draws_every_robot_and_the_team_view():
+    env = SATGraphTeamEnv(
+        num_robots=3,
+        grid_size=9,
+        obstacles="empty",
+        num_targets=0,
+        task="search",
+        render_mode="rgb_array",
+        render_cell_pixels=10,
+    )
+    env.reset(seed=0)
+    world = env.world
+    world.robots[:] = [_cell_node(world, r, c) for r, c in ((1, 1), (1, 7), (7, 4))]
+    env.step(dict.fromkeys(env.agents, 0))  # all north: rows 2, 2, 8
+    frame = env.render()
+    assert frame.shape == (90, 90, 3) and frame.dtype == np.uint8
+    for i, (row, col) in enumerate(world.graph.cells[world.robots]):
+        centre = frame[(8 - row) * 10 + 5, col * 10 + 5]
+        assert centre.tolist() == ROBOT_COLORS[i].tolist()
+    # Every node of the team view is outlined (black border pixels), nothing else is.
+    outlined = [
+        (frame[(8 - r) * 10 + 2 : (8 - r) * 10 + 8, c * 10] == 0).all()
+        for r, c in world.graph.cells
+    ]
+    assert np.flatnonzero(outlined).tolist() == world.fov_nodes.tolist()
+
+
+# ------------------------------------------------------------- (c) the union view
+@pytest.mark.parametrize("grid_size", [9, 65])  # dense and sparse (> 4096 nodes) look-ups
+def test_disjoint_views_update_both_blocks_and_discover_in_either(grid_size):
+    world = make_world(
+        0,
+        task="sat",
+        grid_size=grid_size,
+        obstacles="empty",
+        num_targets=3,
+        num_robots=2,
+        n_vel=1000,  # no target tick: targets stay, the map does not diffuse
+    )
+    graph = world.graph
+    # The default view is the 3x3 block around the robot.
+    world.search_entropy[:] = 1.0
+    world.robots[:] = [_cell_node(world, 2, 2), _cell_node(world, 6, 6)]
+    block_a = [_cell_node(world, r, c) for r in (2, 3, 4) for c in (1, 2, 3)]
+    block_b = [_cell_node(world, r, c) for r in (4, 5, 6) for c in (5, 6, 7)]
+    far = _cell_node(world, 8, 0)
+    world.targets[:] = [block_a[0], block_b[-1], far]
+    world.known[:] = [False, False, True]
+    world.beliefs[:] = 0.0
+    world.beliefs[2] = 1.0 / graph.num_nodes  # a known target believed anywhere
+    world._beliefs_changed()
+
+    world.step([0, 2])  # robot A north to (3, 2), robot B south to (5, 6)
+
+    both = sorted(block_a + block_b)
+    assert world.fov_nodes.tolist() == both
+    assert not world.search_entropy[both].any()
+    rest = np.setdiff1d(np.arange(graph.num_nodes), both)
+    assert (world.search_entropy[rest] == 1.0).all()
+    assert world.known.all()
+    assert world.detected_at[:2].tolist() == [block_a[0], block_b[-1]]
+    assert world.beliefs[0, block_a[0]] == 1.0 and world.beliefs[1, block_b[-1]] == 1.0
+    # The undetected target: no mass left on either block, uniform on the rest.
+    assert not world.beliefs[2, both].any()
+    assert np.allclose(world.beliefs[2, rest], 1.0 / len(rest))
+
+
+def test_a_target_is_detected_when_one_covering_robot_detects_it():
+    """p_detect < 1: robot i's uniform for target j is entry (i, j) of each sensing's
+    (R, M) draws from the detection stream; detected iff a covering robot's is < p."""
+    seed, p = 3, 0.5
+    world = make_world(
+        seed,
+        task="sat",
+        grid_size=9,
+        obstacles="empty",
+        num_targets=3,
+        num_robots=3,
+        n_vel=1000,
+        p_detect=p,
+    )
+    detection = _streams(seed)["detection"]
+    detection.random((3, 3))  # the reset's sensing
+    # Robots 0 and 1 sense from one node covering targets 0 and 1; robot 2 covers target 2.
+    shared, alone = _cell_node(world, 2, 2), _cell_node(world, 6, 6)
+    covers = np.array([[1, 1, 0], [1, 1, 0], [0, 0, 1]], dtype=bool)
+    only_robot_1 = only_uncovering = 0
+    for _ in range(40):
+        # Start one cell south of the sensing nodes; move north (no target tick).
+        world.robots[:] = [
+            _cell_node(world, 1, 2),
+            _cell_node(world, 1, 2),
+            _cell_node(world, 5, 6),
+        ]
+        world.targets[:] = [shared, _cell_node(world, 2, 3), alone]
+        draws = detection.random((3, 3))
+        world.step([0, 0, 0])
+        assert world.robots.tolist() == [shared, shared, alone]
+        expected = ((draws < p) & covers).any(axis=0)
+        assert np.array_equal(world.detected_at >= 0, expected)
+        only_robot_1 += int(((draws[0, :2] >= p) & (draws[1, :2] < p)).any())
+        only_uncovering += int(draws[0, 2] < p <= draws[2, 2])
+    # The draws met the cases that tell "any covering robot" from robot 0 alone.
+    assert only_robot_1 > 0 and only_uncovering > 0
+
+
+# ------------------------------------------------------------- (d) the team column
+def test_team_column_counts_the_other_robots_on_each_node():
+    world = make_world(2, grid_size=7, obstacles="empty", num_targets=2, num_robots=3)
+    a, b = _cell_node(world, 1, 1), _cell_node(world, 5, 4)
+    world.robots[:] = [a, a, b]
+    channels = ("belief_mass",)
+    builder = ObservationBuilder(50, 168, 77.0, channels, team_column=True)
+    builder.attach(world)
+    observations = builder.build_all(world)
+    space = observation_space(50, 168, channels, team_column=True)
+    n = world.graph.num_nodes
+    expected = {0: {a: 1, b: 1}, 1: {a: 1, b: 1}, 2: {a: 2}}
+    for i, obs in enumerate(observations):
+        assert space.contains(obs)
+        x = obs["x"]
+        assert x.shape == (50, NUM_NODE_FEATURES + 2)
+        count = np.zeros(50, dtype=np.float32)
+        for node, k in expected[i].items():
+            count[node] = k
+        assert np.array_equal(x[:, OTHER_ROBOTS], count)
+        own = world.robots[i]
+        assert np.flatnonzero(x[:, IS_ROBOT]).tolist() == [own]
+        assert obs["robot"][0] == own
+        assert np.array_equal(obs["neighbors"], world.graph.neighbors[own])
+        assert np.array_equal(obs["action_mask"] > 0, world.action_mask(i))
+        offsets = (world.graph.positions - world.graph.positions[own]) / 77.0
+        assert np.allclose(x[:n, DX : DY + 1], offsets, atol=1e-6)
+        # The channels come after the team column; the abstract row has no robots.
+        assert np.allclose(x[:n, OTHER_ROBOTS + 1], world.beliefs.sum(axis=0))
+        assert x[n, IS_ABSTRACT] == 1 and x[n, OTHER_ROBOTS] == 0
+        assert np.array_equal(builder.build(world, i)["x"], x)
+    assert feature_columns(channels, True)[OTHER_ROBOTS] == TEAM_FEATURE
+
+
+def test_team_env_has_the_team_column_only_with_more_than_one_robot():
+    for r, width in ((1, NUM_NODE_FEATURES), (2, NUM_NODE_FEATURES + 1)):
+        env = SATGraphTeamEnv(num_robots=r, grid_size=5, num_targets=1)
+        obs, _ = env.reset(seed=0)
+        assert env.observation_space("robot_0")["x"].shape == (26, width)
+        assert all(o["x"].shape == (26, width) for o in obs.values())
+
+
+# ------------------------------------------------------------- (e) bad num_robots
+@pytest.mark.parametrize("value", [0, -1, 65, 1.5, True, "2", None])
+def test_bad_num_robots_raise(value):
+    with pytest.raises(ValueError, match="num_robots"):
+        WorldConfig(num_robots=value)
+    with pytest.raises(ValueError, match="num_robots"):
+        SATGraphTeamEnv(num_robots=value)
+
+
+def test_too_few_free_nodes_and_the_single_env_refuse_a_team():
+    world = SearchTrackWorld(WorldConfig(grid_size=2, obstacles="empty", num_robots=5))
+    with pytest.raises(ValueError, match="num_robots=5.*4 free nodes"):
+        world.reset(0)
+    env = SATGraphTeamEnv(grid_size=2, obstacles="empty", num_robots=5)
+    with pytest.raises(ValueError, match="num_robots"):
+        env.reset(seed=0)
+    with pytest.raises(ValueError, match="num_robots=2.*SATGraphTeamEnv"):
+        SATGraphEnv(num_robots=2)
+    SATGraphEnv(num_robots=1)  # the single robot, said explicitly
+
+
+def test_world_step_takes_one_action_per_robot():
+    world = make_world(0, grid_size=5, num_targets=1, num_robots=2)
+    with pytest.raises(ValueError, match="num_robots=2"):
+        world.step(0)
+    with pytest.raises(ValueError, match="num_robots=2"):
+        world.step([0, 1, 2])
+    single = make_world(0, grid_size=5, num_targets=1)
+    with pytest.raises(ValueError, match="num_robots=1"):
+        single.step([0, 1])
+
+
+# -------------------------------------------------- (f) entropy of the union view
+def test_first_sensing_of_two_robots_removes_the_entropy_of_the_union():
+    seed = 5
+    world = make_world(seed, task="search", grid_size=11, num_targets=0, num_robots=2)
+    fov = world.fov_matrix
+    views = [set(fov.indices[fov.indptr[k] : fov.indptr[k + 1]].tolist()) for k in world.robots]
+    union = views[0] | views[1]
+    # Dense start map: one bit per node of the union, overlaps counted once.
+    assert world.initial_search_entropy - world.search_entropy_total == len(union)
+    assert sorted(union) == world.fov_nodes.tolist()
+
+    # A step with overlapping views on a graded map: the reward is exactly the
+    # entropy on the union before the step (n_vel keeps the map from diffusing).
+    world = make_world(
+        seed,
+        task="search",
+        grid_size=11,
+        obstacles="empty",
+        num_targets=0,
+        num_robots=2,
+        n_vel=10**6,
+    )
+    fov = world.fov_matrix
+    world.search_entropy[:] = np.random.default_rng(0).random(world.graph.num_nodes)
+    world.search_entropy_total = float(world.search_entropy.sum())
+    world.robots[:] = [_cell_node(world, 4, 4), _cell_node(world, 4, 7)]
+    before = world.search_entropy.copy()
+    result = world.step([1, 3])  # east to (4, 5), west to (4, 6): overlapping views
+    union = np.unique(
+        np.concatenate([fov.indices[fov.indptr[k] : fov.indptr[k + 1]] for k in world.robots])
+    )
+    assert len(union) == 12  # two 3x3 blocks sharing 6 nodes
+    assert result.reward == pytest.approx(before[union].sum(), abs=1e-12)
+    assert not result.invalid_action and result.invalid_actions == (False, False)
+
+
+# ------------------------------------------------------------------ the policy
+def test_policy_takes_the_team_column_when_told():
+    from sb3_satgraph.policies import SATGraphPolicy
+
+    env = SATGraphTeamEnv(num_robots=2, grid_size=5, num_targets=1)
+    space = env.observation_space("robot_0")
+    with pytest.raises(ValueError, match="team_column=True"):
+        SATGraphPolicy(space, env.action_space("robot_0"), lambda _: 1e-3, hidden_dim=8)
+    policy = SATGraphPolicy(
+        space, env.action_space("robot_0"), lambda _: 1e-3, hidden_dim=8, team_column=True
+    )
+    assert policy.features_extractor.team_column is True
+    saved = policy._get_constructor_parameters()["features_extractor_kwargs"]
+    assert saved["team_column"] is True
+    obs, _ = env.reset(seed=0)
+    for agent, o in obs.items():
+        action = int(policy.predict_graph(o))
+        assert o["action_mask"][action] == 1, agent
