@@ -116,3 +116,60 @@ def test_a_robot_without_neighbours_gets_no_attention():
         reference = network.reference(decode_observation(obs))
     assert all(bool(th.isfinite(t).all()) for t in fast)
     th.testing.assert_close(fast[1], reference[1], atol=1e-5, rtol=1e-5)
+
+
+def _same_data(a, b) -> None:
+    from sb3_satgraph.policies.decode import PLACE, PLACE_TO_PLACE
+
+    assert th.equal(a[PLACE].x, b[PLACE].x)
+    assert th.equal(a[PLACE_TO_PLACE].edge_index, b[PLACE_TO_PLACE].edge_index)
+    assert th.equal(a.neighbor_index, b.neighbor_index)
+    assert th.equal(a.action_mask, b.action_mask)
+    dense = a[PLACE_TO_PLACE].adjacency.to_dense()
+    assert th.equal(dense, b[PLACE_TO_PLACE].adjacency.to_dense())
+
+
+def test_graph_cache_reuses_only_identical_graphs():
+    from sb3_satgraph.policies.decode import GraphCache
+
+    first = _observations({"task": "sat"}, 11, "cluttered", n=4)
+    other_map = _observations({"task": "sat"}, 15, "cluttered", n=4)
+    cache = GraphCache()
+    decode_observation(first, cache)
+    # A later step of the same episodes: same graphs, other features -> a hit that
+    # must still read the new features and neighbours.
+    later = {k: v.clone() for k, v in first.items()}
+    later["x"][..., 1] *= 0.5
+    later["neighbors"] = later["neighbors"].roll(1, dims=0)
+    hit = decode_observation(later, cache)
+    assert (
+        cache.lookup(
+            (later["node_mask"], later["edge_index"], later["edge_mask"], later["x"][..., 3])
+        )
+        is not None
+    )
+    _same_data(hit, decode_observation(later))
+    # Another map (other padding) and the same padding with one edge removed: misses.
+    _same_data(decode_observation(other_map, cache), decode_observation(other_map))
+    cut = {k: v.clone() for k, v in other_map.items()}
+    cut["edge_mask"][0, 0] = 0.0
+    _same_data(decode_observation(cut, cache), decode_observation(cut))
+    # The key is a copy: refilling the caller's arrays in place is seen as a change.
+    cut["edge_mask"][0, 0] = 1.0
+    _same_data(decode_observation(cut, cache), decode_observation(cut))
+
+
+def test_acting_uses_the_cache_and_training_does_not():
+    model = load_pretrained("hetero-sat")
+    policy = model.policy
+    obs = _observations(available_models()["hetero-sat"], 15, "cluttered", n=3)
+    policy.set_training_mode(False)
+    with th.no_grad():
+        cached = policy.extract_features(obs, policy.pi_features_extractor)
+    assert policy.features_extractor.graph_cache.key is not None
+    policy.features_extractor.graph_cache = type(policy.features_extractor.graph_cache)()
+    policy.set_training_mode(True)
+    with th.no_grad():
+        fresh = policy.extract_features(obs, policy.pi_features_extractor)
+    assert policy.features_extractor.graph_cache.key is None
+    th.testing.assert_close(cached, fresh, atol=0, rtol=0)

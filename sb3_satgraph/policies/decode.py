@@ -13,6 +13,7 @@ import torch as th
 from torch_geometric.data import HeteroData
 
 from sb3_satgraph.envs.observation import IS_ABSTRACT
+from sb3_satgraph.policies.sparse import gcn_adjacency
 
 PLACE = "place"
 #: The robot's neighbours (V_n of the thesis): a subset of the place nodes, whose
@@ -30,38 +31,43 @@ def _as_index(values: th.Tensor) -> th.Tensor:
     return th.round(values).long()
 
 
-def decode_observation(obs: dict[str, th.Tensor]) -> HeteroData:
-    """Decode a batch of padded observations into one ``HeteroData``.
+class GraphCache:
+    """The graph half of the last decoded batch, reused while the same graphs come back.
 
-    Parameters
-    ----------
-    obs : dict of torch.Tensor
-        The observation keys of :mod:`sb3_satgraph.envs.observation`, each with a leading
-        batch dimension ``B``.
-
-    Returns
-    -------
-    torch_geometric.data.HeteroData
-        Node types ``place`` (``x``, ``batch``), ``neighbor`` (``place_index``: the place
-        node each one is) and ``abstract`` (``x``, one per sample); edge types
-        ``place -adjacent-> place``, ``neighbor -seen_by-> abstract`` and
-        ``place -part_of-> abstract``. Graph-level tensors: ``neighbor_index`` ``(B, 4)``,
-        the place index of the robot's neighbour in each direction (0 where there is
-        none), ``neighbor_mask`` ``(B, 4)`` bool (there is a neighbour in that direction)
-        and ``action_mask`` ``(B, 4)`` bool.
-
-    Raises
-    ------
-    ValueError
-        If a sample does not have exactly one abstract node.
+    Acting calls the policy once per step on observations whose graphs do not change
+    during an episode (batch 1, the harness's lockstep batches, a rollout's envs): only
+    the node features, the robot's neighbours and the mask do. When ``node_mask``,
+    ``edge_index``, ``edge_mask`` and the ``is_abstract`` column equal those of the last
+    call, :func:`decode_observation` reuses its slot numbering, edge lists and normalised
+    adjacency (about a third of a batch-1 decision). Any difference, or another batch
+    size, decodes afresh; random minibatches of training simply miss.
     """
+
+    def __init__(self) -> None:
+        self.key: tuple[th.Tensor, ...] | None = None
+        self.parts: dict[str, th.Tensor] = {}
+
+    def lookup(self, key: tuple[th.Tensor, ...]) -> dict[str, th.Tensor] | None:
+        """The cached parts if ``key`` equals the stored key, else ``None``."""
+        if self.key is None or len(key) != len(self.key):
+            return None
+        for new, old in zip(key, self.key, strict=True):
+            if new.shape != old.shape or new.device != old.device or not th.equal(new, old):
+                return None
+        return self.parts
+
+    def store(self, key: tuple[th.Tensor, ...], parts: dict[str, th.Tensor]) -> None:
+        # Copies: a caller may refill the same arrays in place for its next step.
+        self.key = tuple(k.clone() for k in key)
+        self.parts = parts
+
+
+def _graph_parts(obs: dict[str, th.Tensor], abstract_mask: th.Tensor) -> dict[str, th.Tensor]:
+    """What depends only on the graphs: slot numbering, edges, adjacency."""
     x = obs["x"]
-    batch_size, max_nodes, num_features = x.shape
+    batch_size, max_nodes, _ = x.shape
     device = x.device
     node_mask = obs["node_mask"] > 0.5
-    abstract_mask = node_mask & (x[..., IS_ABSTRACT] > 0.5)
-    if not bool((abstract_mask.sum(dim=1) == 1).all()):
-        raise ValueError("every observation must hold exactly one abstract node")
     place_mask = node_mask ^ abstract_mask
 
     # Every padded slot of the batch gets its index among the batch's place nodes
@@ -77,27 +83,82 @@ def decode_observation(obs: dict[str, th.Tensor]) -> HeteroData:
     edges = th.index_select(edges.transpose(0, 1).reshape(2, -1), 1, kept)
     # index_select rather than [...] indexing throughout: several times faster on CPU.
     place_edges = th.index_select(place_of_slot, 0, edges.reshape(-1)).view(2, -1)
+    place_batch = th.div(place_slots, max_nodes, rounding_mode="floor")
+    return {
+        "place_slots": place_slots,
+        "place_of_slot": place_of_slot,
+        "offsets": offsets,
+        "place_edges": place_edges,
+        "place_batch": place_batch,
+        "place_to_abstract": th.stack([th.arange(num_places, device=device), place_batch]),
+        "adjacency": gcn_adjacency(place_edges, num_places),
+    }
+
+
+def decode_observation(obs: dict[str, th.Tensor], cache: GraphCache | None = None) -> HeteroData:
+    """Decode a batch of padded observations into one ``HeteroData``.
+
+    Parameters
+    ----------
+    obs : dict of torch.Tensor
+        The observation keys of :mod:`sb3_satgraph.envs.observation`, each with a leading
+        batch dimension ``B``.
+    cache : GraphCache, optional
+        Reuse the graph half of the last call when the graphs are the same (acting).
+
+    Returns
+    -------
+    torch_geometric.data.HeteroData
+        Node types ``place`` (``x``, ``batch``), ``neighbor`` (``place_index``: the place
+        node each one is) and ``abstract`` (``x``, one per sample); edge types
+        ``place -adjacent-> place`` (with ``adjacency``, its normalised GCN operator
+        ``D^-1/2 (A + I) D^-1/2`` as a CSR tensor), ``neighbor -seen_by-> abstract`` and
+        ``place -part_of-> abstract``. Graph-level tensors: ``neighbor_index`` ``(B, 4)``,
+        the place index of the robot's neighbour in each direction (0 where there is
+        none), ``neighbor_mask`` ``(B, 4)`` bool (there is a neighbour in that direction)
+        and ``action_mask`` ``(B, 4)`` bool.
+
+    Raises
+    ------
+    ValueError
+        If a sample does not have exactly one abstract node.
+    """
+    x = obs["x"]
+    batch_size, _, num_features = x.shape
+    device = x.device
+    abstract_column = x[..., IS_ABSTRACT]
+    key = (obs["node_mask"], obs["edge_index"], obs["edge_mask"], abstract_column)
+    parts = cache.lookup(key) if cache is not None else None
+    abstract_mask = (obs["node_mask"] > 0.5) & (abstract_column > 0.5)
+    if parts is None:
+        if not bool((abstract_mask.sum(dim=1) == 1).all()):
+            raise ValueError("every observation must hold exactly one abstract node")
+        parts = _graph_parts(obs, abstract_mask)
+        if cache is not None:
+            cache.store(key, parts)
+    place_slots, place_of_slot = parts["place_slots"], parts["place_of_slot"]
+    num_places = len(place_slots)
 
     neighbors = _as_index(obs["neighbors"])
     has_neighbor = neighbors >= 0
-    neighbor_slots = (neighbors.clamp(min=0) + offsets.view(-1, 1)).view(-1)
+    neighbor_slots = (neighbors.clamp(min=0) + parts["offsets"].view(-1, 1)).view(-1)
     neighbor_index = th.index_select(place_of_slot, 0, neighbor_slots).view(batch_size, 4)
     neighbor_index = neighbor_index.masked_fill(~has_neighbor, 0)
     sample_of_neighbor = th.arange(batch_size, device=device).view(-1, 1).expand(-1, 4)
 
     data = HeteroData()
     data[PLACE].x = th.index_select(x.reshape(-1, num_features), 0, place_slots)
-    data[PLACE].batch = th.div(place_slots, max_nodes, rounding_mode="floor")
+    data[PLACE].batch = parts["place_batch"]
     data[ABSTRACT].x = x[abstract_mask]
-    data[PLACE_TO_PLACE].edge_index = place_edges
+    data[PLACE_TO_PLACE].edge_index = parts["place_edges"]
+    data[PLACE_TO_PLACE].adjacency = parts["adjacency"]
     data[NEIGHBOR].place_index = neighbor_index[has_neighbor]
     data[NEIGHBOR].num_nodes = len(data[NEIGHBOR].place_index)
     data[NEIGHBOR_TO_ABSTRACT].edge_index = th.stack(
         [th.arange(data[NEIGHBOR].num_nodes, device=device), sample_of_neighbor[has_neighbor]]
     )
-    data[PLACE_TO_ABSTRACT].edge_index = th.stack(
-        [th.arange(num_places, device=device), data[PLACE].batch]
-    )
+    data[PLACE_TO_ABSTRACT].edge_index = parts["place_to_abstract"]
+    data[PLACE].num_nodes = num_places
     data.neighbor_index = neighbor_index
     data.neighbor_mask = has_neighbor
     data.action_mask = obs["action_mask"] > 0.5

@@ -196,7 +196,7 @@ class HeteroGraphEncoder(nn.Module):
 
     def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """Inputs of the heads: neighbours (B, 4, h), place mean (B, h), abstract (B, h)."""
-        adjacency = gcn_adjacency(data[PLACE_TO_PLACE].edge_index, data[PLACE].num_nodes)
+        adjacency = data[PLACE_TO_PLACE].adjacency
         batch, num_graphs = data[PLACE].batch, data.num_graphs
         neighbors, neighbor_mask = data.neighbor_index, data.neighbor_mask
         place, abstract = data[PLACE].x, data[ABSTRACT].x
@@ -227,8 +227,7 @@ class HeteroGraphEncoder(nn.Module):
 
     def reference(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
         """Every place embedding and the abstract ones, by PyG's layers as designed."""
-        num_places = data[PLACE].num_nodes
-        adjacency = gcn_adjacency(data[PLACE_TO_PLACE].edge_index, num_places)
+        adjacency = data[PLACE_TO_PLACE].adjacency
         neighbors = data[NEIGHBOR].place_index
         x_dict = {PLACE: data[PLACE].x, ABSTRACT: data[ABSTRACT].x}
         edge_index_dict = {

@@ -23,7 +23,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 from sb3_satgraph.envs.observation import OBSERVATION_KEYS, feature_columns, parse_channels
-from sb3_satgraph.policies.decode import decode_observation
+from sb3_satgraph.policies.decode import GraphCache, decode_observation
 from sb3_satgraph.policies.networks import SATGraphNetwork
 from sb3_satgraph.world.graph import Action
 
@@ -75,9 +75,13 @@ class SATGraphExtractor(BaseFeaturesExtractor):
                 "num_robots > 1, in policy_kwargs"
             )
         self.network = SATGraphNetwork(gnn, hidden_dim, heads, in_dim, abstract_input)
+        #: Acting reuses the decoded graphs while they repeat; training's random
+        #: minibatches would only miss, so it decodes without.
+        self.graph_cache = GraphCache()
 
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
-        logits, critic = self.network(decode_observation(observations))
+        cache = None if self.training else self.graph_cache
+        logits, critic = self.network(decode_observation(observations, cache))
         return th.cat([logits, critic], dim=1)
 
 
