@@ -183,8 +183,21 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=128)
     parser.add_argument("--updates", type=int, default=30)
     parser.add_argument("--ppo-steps", type=int, default=4096, help="0 skips the PPO run")
+    parser.add_argument(
+        "--ppo-only",
+        choices=["hetero", "plain-pyg"],
+        help="only the PPO run of this network (for timing two builds pair by pair)",
+    )
     args = parser.parse_args()
     th.manual_seed(0)
+    if args.ppo_only:
+        cls = SATGraphPolicy if args.ppo_only == "hetero" else PlainPyGPolicy
+        rate, seconds = bench_ppo(cls, "hetero", args.hidden_dim, args.ppo_steps)
+        print(
+            f"PPO {args.ppo_only} {args.ppo_steps} steps: {rate:6,.0f} env steps/s; "
+            f"rollout {seconds['rollout']:.1f} s, SGD {seconds['sgd']:.1f} s"
+        )
+        return
     obs = collect(1024)
     print(
         f"torch threads: {th.get_num_threads()}; "
