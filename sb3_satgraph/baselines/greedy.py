@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from sb3_satgraph.baselines.base import Agent
+from sb3_satgraph.world import model
 
 
 def viewpoint_gains(world, w_search: float = 1.0, w_track: float = 1.0) -> np.ndarray:
@@ -18,11 +19,17 @@ def viewpoint_gains(world, w_search: float = 1.0, w_track: float = 1.0) -> np.nd
 
 
 class GreedyAgent(Agent):
-    """Shortest path towards the node maximising ``gain / hops`` (MODEL.md 9).
+    """Shortest path towards the node maximising ``gain / hops`` (MODEL.md 9, 11).
 
     Re-planned every step from the current search map and beliefs, so the goal moves as
     the maps change. Ties (on goals and on equally short first moves) are broken with the
     agent's own generator.
+
+    In a team, robots plan in robot order: robot i's gains are computed as if the fields
+    of view of the goals of robots ``0 .. i-1`` had already been seen with nothing
+    detected (the search map zeroed there, each discovered target's belief conditioned on
+    a miss there, with the world model's own update), so a later robot does not head for
+    what an earlier one is about to see.
     """
 
     name = "greedy"
@@ -33,10 +40,40 @@ class GreedyAgent(Agent):
 
     def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
         world = self.world
-        gains = viewpoint_gains(world, self.search_weight, self.track_weight)
+        goals = [goal for goal in self._earlier_plans() if goal is not None]
+        gains = self._gains(goals)
         hops = world.graph.hop_distances[world.robot].astype(np.float64)
         reachable = np.flatnonzero(hops > 0)
         if not len(reachable) or gains[reachable].max() <= 0:
+            self._commit(None)
             return self._random_valid_move()
         goal = self._random_best(gains[reachable] / hops[reachable], reachable)
+        self._commit(goal)
         return self._step_towards(goal)
+
+    def _gains(self, seen_goals: list[int]) -> np.ndarray:
+        """The viewpoint gains now, or as if the views of ``seen_goals`` had been seen
+        with nothing detected (in that order)."""
+        world = self.world
+        if not seen_goals:
+            return viewpoint_gains(world, self.search_weight, self.track_weight)
+        cfg = world.config
+        fov = world.fov_matrix
+        search = world.search_entropy.copy()
+        beliefs, known = world.beliefs, world.known
+        nothing = np.full(len(known), -1, dtype=np.int64)
+        for goal in seen_goals:
+            view = fov.indices[fov.indptr[goal] : fov.indptr[goal + 1]]
+            search[view] = 0.0
+            if known.any():
+                beliefs = model.update_beliefs(beliefs, known, view, nothing, cfg.p_detect)
+        rows = np.flatnonzero(known)
+        return model.viewpoint_gains(
+            fov,
+            search if cfg.has_search else None,
+            beliefs[rows] if cfg.has_track else None,
+            None,
+            cfg.p_detect,
+            self.search_weight,
+            self.track_weight,
+        )

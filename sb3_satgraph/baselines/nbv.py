@@ -8,7 +8,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from sb3_satgraph.baselines.base import Agent
-from sb3_satgraph.envs.satgraph_env import SATGraphEnv
 from sb3_satgraph.world import model
 
 
@@ -30,6 +29,12 @@ class NBVAgent(Agent):
     The first move of the best sequence is taken; ties are broken uniformly at random
     with the agent's generator. Only targets whose belief can be seen within the
     horizon are simulated: the others contribute the same to every sequence.
+
+    In a team (MODEL.md 11) robots plan in robot order, and robot i scores its sequences
+    with the sequences already chosen by robots ``0 .. i-1`` applied: at each step of the
+    horizon the simulated sensing is the union of robot i's view and the views of the
+    earlier robots' planned nodes at that step, as the team senses. One robot is the case
+    with no earlier sequences.
 
     Parameters
     ----------
@@ -56,7 +61,7 @@ class NBVAgent(Agent):
         self.search_weight, self.track_weight = float(search_weight), float(track_weight)
         self.name = f"nbv{horizon}"
 
-    def reset(self, env: SATGraphEnv, seed: int | None = None) -> None:
+    def reset(self, env: Any, seed: int | None = None) -> None:
         super().reset(env, seed)
         self._subgraphs: dict[int, tuple[np.ndarray, sp.csr_matrix, np.ndarray]] = {}
 
@@ -94,9 +99,12 @@ class NBVAgent(Agent):
         if not tracking:
             relevant = relevant[:0]
 
+        team_views = self._team_views(fov)
+
         # One row per move sequence prefix; grown one move per level.
         first = np.empty(0, dtype=np.int64)
         position = np.array([world.robot])
+        path = np.empty((1, 0), dtype=np.int64)  # the nodes of each prefix
         search_map = world.search_entropy[nodes][:, None]  # (|S|, K)
         beliefs = world.beliefs[relevant][None]  # (K, M', N)
         undetected = np.ones((1, len(relevant)))
@@ -113,6 +121,7 @@ class NBVAgent(Agent):
             if not len(position):
                 break
             first = action if depth == 1 else first[parent]
+            path = np.column_stack([path[parent], position])
             search_map = search_map[:, parent]
             beliefs, undetected = beliefs[parent], undetected[parent]
             if (world.t + depth) % cfg.n_vel == 0:
@@ -126,12 +135,15 @@ class NBVAgent(Agent):
                     )
                     beliefs = flat.reshape(beliefs.shape)
             view = fov[position]  # (K, N)
+            if depth <= len(team_views) and team_views[depth - 1] is not None:
+                view = view | team_views[depth - 1]
             if searching:
                 search_map = np.where(view[:, nodes].T, 0.0, search_map)
             if len(relevant):
                 beliefs, detected = model.miss_update(beliefs, view[:, None, :], cfg.p_detect)
                 undetected = undetected * (1.0 - detected)
         if not len(first):
+            self._commit(None)
             return self._random_valid_move()
 
         score = np.zeros(len(first))
@@ -140,4 +152,17 @@ class NBVAgent(Agent):
         if len(relevant):
             expected = undetected * model.belief_entropy(beliefs)
             score -= self.track_weight * expected.sum(axis=1)
-        return self._random_best(score, first)
+        best = self._random_best(score, np.arange(len(first)))
+        self._commit(path[best])
+        return int(first[best])
+
+    def _team_views(self, fov: np.ndarray) -> list[np.ndarray | None]:
+        """Per step of the horizon, the ``(N,)`` union of the views of the earlier robots'
+        planned nodes at that step (``None`` where none plans that far); empty for the
+        first robot."""
+        paths = [path for path in self._earlier_plans() if path is not None]
+        views: list[np.ndarray | None] = []
+        for depth in range(self.horizon):
+            nodes = [int(path[depth]) for path in paths if len(path) > depth]
+            views.append(fov[nodes].any(axis=0) if nodes else None)
+        return views if paths else []

@@ -27,28 +27,38 @@ def _read_only(array: np.ndarray) -> np.ndarray:
 
 
 class RobotKnowledge:
-    """The robot's knowledge of ``world``: the map, its search map, beliefs and view.
+    """A robot's knowledge of ``world``: the map, its search map, beliefs and view.
 
     Every attribute is read from the world at access time, so one view follows the world
     through its steps and resets. Only what the robot's own sensing and model give is
-    exposed; the true target positions (``world.targets``) are not.
+    exposed; the true target positions (``world.targets``) are not. In a team (MODEL.md
+    11) the maps are the team's fused ones; ``robot`` and ``action_mask`` are those of the
+    robot ``index``.
 
     Parameters
     ----------
     world : SearchTrackWorld
         The world to expose.
+    index : int
+        The robot whose view this is, in robot order (0: the robot of a single-robot world).
     """
 
-    __slots__ = ("_world",)
+    __slots__ = ("_world", "_index")
 
-    def __init__(self, world: SearchTrackWorld) -> None:
+    def __init__(self, world: SearchTrackWorld, index: int = 0) -> None:
+        if not 0 <= index < world.config.num_robots:
+            raise ValueError(
+                f"index must be a robot of the team, in [0, {world.config.num_robots}), "
+                f"got {index!r}"
+            )
         object.__setattr__(self, "_world", world)
+        object.__setattr__(self, "_index", int(index))
 
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError(f"the robot's knowledge is read-only; cannot set {name!r}")
 
     def __repr__(self) -> str:
-        return f"RobotKnowledge(t={self.t}, robot={self.robot})"
+        return f"RobotKnowledge(t={self.t}, index={self._index}, robot={self.robot})"
 
     # ----------------------------------------------------------------- static facts
     @property
@@ -68,9 +78,14 @@ class RobotKnowledge:
         return self._world.t
 
     @property
+    def index(self) -> int:
+        """This robot's place in robot order (0 for the robot of a single-robot world)."""
+        return self._index
+
+    @property
     def robot(self) -> int:
-        """The robot's node."""
-        return self._world.robot
+        """This robot's node."""
+        return int(self._world.robots[self._index])
 
     @property
     def robots(self) -> np.ndarray:
@@ -111,7 +126,7 @@ class RobotKnowledge:
     # ------------------------------------------------------------- field of view
     @property
     def fov_nodes(self) -> np.ndarray:
-        """Nodes in the robot's current view."""
+        """Nodes in the current view (a team's: the union of its robots' views)."""
         return _read_only(self._world.fov_nodes)
 
     @property
@@ -131,8 +146,8 @@ class RobotKnowledge:
 
     # -------------------------------------------------------------------- queries
     def action_mask(self) -> np.ndarray:
-        """``(4,)`` bool, true for each direction with a free neighbour."""
-        return _read_only(self._world.action_mask())
+        """``(4,)`` bool, true for each direction with a free neighbour of this robot."""
+        return _read_only(self._world.action_mask(self._index))
 
     def viewpoint_gains(self, w_search: float = 1.0, w_track: float = 1.0) -> np.ndarray:
         """``(N,)`` expected entropy one sensing from each node would remove, now.

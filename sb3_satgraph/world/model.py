@@ -168,6 +168,56 @@ def expected_entropy_after_sensing(
     return np.maximum(expected, 0.0)
 
 
+def viewpoint_gains(
+    fov_matrix: sp.spmatrix,
+    search_entropy: np.ndarray | None = None,
+    beliefs: np.ndarray | None = None,
+    belief_entropies: np.ndarray | None = None,
+    p_detect: float = 1.0,
+    w_search: float = 1.0,
+    w_track: float = 1.0,
+) -> np.ndarray:
+    """``(V,)`` expected entropy (bits) one sensing from each viewpoint would remove.
+
+    Search: the search entropy in the viewpoint's field of view. Tracking: each given
+    belief's expected information gain, its entropy minus
+    :func:`expected_entropy_after_sensing`. The world's gains (the greedy planner, the
+    ``view_gain`` channel) and the team greedy planner's gains on a hypothetical state
+    both come from here.
+
+    Parameters
+    ----------
+    fov_matrix : scipy.sparse.spmatrix
+        ``(V, N)`` rows: the field of view from each viewpoint (float64 avoids a copy).
+    search_entropy : numpy.ndarray, optional
+        ``(N,)`` search map; ``None`` leaves out the search term.
+    beliefs : numpy.ndarray, optional
+        ``(M', N)`` beliefs of discovered targets; ``None`` or no rows leaves out the
+        tracking term.
+    belief_entropies : numpy.ndarray, optional
+        ``(M',)`` their entropies (computed when not given).
+    p_detect : float
+        Detection probability.
+    w_search, w_track : float
+        Weights of the two terms (a zero weight leaves its term out).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(V,)`` weighted gains.
+    """
+    view = fov_matrix.astype(np.float64, copy=False)
+    gain = np.zeros(view.shape[0])
+    if search_entropy is not None and w_search:
+        gain += w_search * (view @ search_entropy)
+    if beliefs is not None and len(beliefs) and w_track:
+        if belief_entropies is None:
+            belief_entropies = belief_entropy(beliefs)
+        after = expected_entropy_after_sensing(beliefs, view, p_detect)
+        gain += w_track * (belief_entropies[None, :] - after).sum(axis=1)
+    return gain
+
+
 def candidate_count(beliefs: np.ndarray, confidence: float = 0.95) -> np.ndarray:
     """Fewest nodes whose belief mass reaches ``confidence``, per row (MODEL.md 10)."""
     ordered = -np.sort(-beliefs, axis=-1)

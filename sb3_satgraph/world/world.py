@@ -324,15 +324,17 @@ class SearchTrackWorld:
         key = (float(w_search), float(w_track))
         if key in self._gain_cache:
             return self._gain_cache[key].copy()
-        gain = np.zeros(self.graph.num_nodes)
-        if self.config.has_search and w_search:
-            gain += w_search * (self._fov_float @ self.search_entropy)
+        cfg = self.config
         known = np.flatnonzero(self.known)
-        if self.config.has_track and w_track and len(known):
-            after = model.expected_entropy_after_sensing(
-                self.beliefs[known], self._fov, self.config.p_detect
-            )
-            gain += w_track * (self.belief_entropies[known][None, :] - after).sum(axis=1)
+        gain = model.viewpoint_gains(
+            self._fov_float,
+            self.search_entropy if cfg.has_search else None,
+            self.beliefs[known] if cfg.has_track else None,
+            self.belief_entropies[known],
+            cfg.p_detect,
+            w_search,
+            w_track,
+        )
         self._gain_cache[key] = gain
         return gain.copy()
 
