@@ -71,9 +71,9 @@ def reference_agent(agents: list[str], compare_to: str | None = None) -> str | N
 
 def check_point_options(options: dict[str, Any]) -> int:
     """Build the env of a point once (validating every option); return its grid size."""
-    from sb3_satgraph.envs.satgraph_env import SATGraphEnv
+    from sb3_satgraph.evaluation.recorder import make_env
 
-    env = SATGraphEnv(**options)
+    env = make_env(options)
     env.close()
     return int(env.config.grid_size)
 
@@ -145,7 +145,10 @@ def evaluate(
     agents : list of str, optional
         Agent names (default: the scenario's): ``random``, ``lawnmower``, ``greedy``,
         ``nbv1``, ``nbv3``, ``nbv3-search``, ``GNN:TASK`` (a shipped model, e.g.
-        ``hetero:sat``) or the path of a ``.zip``.
+        ``hetero:sat``) or the path of a ``.zip``. With ``num_robots`` = R > 1 (a team,
+        MODEL.md 11) every agent moves all R robots each step: the baselines plan in robot
+        order, a team model (``team_column=True``) moves every robot, and
+        ``independent:<learned agent>`` runs a single-robot model on each robot's view.
     episodes : int, optional
         Episodes per point and agent (default: the scenario's, 50).
     seed : int

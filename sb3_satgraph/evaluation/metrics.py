@@ -100,3 +100,25 @@ def normalized_entropy_sum(j: float, j_max: float, j_min: float = 0.0) -> float:
     if j_max <= j_min:
         return 1.0
     return (j_max - j) / (j_max - j_min)
+
+
+def all_discovered_step(n_discovered: np.ndarray, num_targets: int) -> float:
+    """The first step at which every target had been discovered (MODEL.md 11).
+
+    Parameters
+    ----------
+    n_discovered : numpy.ndarray
+        Targets discovered after each step ``0 .. T`` (0 = after reset).
+    num_targets : int
+        Targets of the episode.
+
+    Returns
+    -------
+    float
+        The step (0 when all are known at reset, as in ``track``); NaN when some target
+        was never discovered or there are none.
+    """
+    if num_targets <= 0:
+        return math.nan
+    done = np.flatnonzero(np.asarray(n_discovered) >= num_targets)
+    return float(done[0]) if len(done) else math.nan

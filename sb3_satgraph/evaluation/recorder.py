@@ -1,15 +1,26 @@
-"""Run one episode of one agent and keep what the metrics need."""
+"""Run one episode of one agent and keep what the metrics need.
+
+An episode is played in a :class:`~sb3_satgraph.envs.SATGraphEnv` (one robot) or a
+:class:`~sb3_satgraph.envs.SATGraphTeamEnv` (a team, ``num_robots > 1``, MODEL.md 11);
+:func:`make_env` picks the one an episode's options ask for, and the agent acts for every
+robot at each step (:meth:`~sb3_satgraph.baselines.Agent.act_team`).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from sb3_satgraph.baselines.base import Agent
 from sb3_satgraph.envs.satgraph_env import SATGraphEnv
+from sb3_satgraph.envs.team import SATGraphTeamEnv
 from sb3_satgraph.evaluation import metrics
+
+#: Either env an episode is played in.
+EvalEnv = SATGraphEnv | SATGraphTeamEnv
 
 
 @dataclass
@@ -32,10 +43,19 @@ class EpisodeResult:
     j_max: float
     mean_target_distance: float  # mean pairwise distance between targets, lattice steps
     extra: dict = field(default_factory=dict)
+    num_robots: int = 1
+    #: Lattice steps each robot travelled (its moves that changed its node), robot order.
+    robot_distance: tuple[int, ...] = ()
 
     @property
     def steps(self) -> int:
         return len(self.search_entropy) - 1
+
+    @property
+    def all_discovered_step(self) -> float:
+        """The first step at which every target had been discovered (0: at reset); NaN if
+        that never happened or there are no targets."""
+        return metrics.all_discovered_step(self.n_discovered, self.num_targets)
 
     @property
     def jbar(self) -> float:
@@ -54,17 +74,61 @@ def _mean_pairwise_distance(cells: np.ndarray) -> float:
     return float(dist[upper].mean())
 
 
+def make_env(options: dict[str, Any]) -> EvalEnv:
+    """The env of an episode's options: a team env when ``num_robots > 1``, else the
+    single-robot env (with R = 1 both play the same episodes, MODEL.md 11)."""
+    if int(options.get("num_robots", 1)) > 1:
+        return SATGraphTeamEnv(**options)
+    return SATGraphEnv(**options)
+
+
+def reset_env(env: EvalEnv, seed: int) -> tuple[list[dict], list[dict]]:
+    """``env.reset(seed=seed)`` as each robot's observation and info, in robot order."""
+    if isinstance(env, SATGraphTeamEnv):
+        observations, infos = env.reset(seed=seed)
+        return [observations[a] for a in env.possible_agents], [
+            infos[a] for a in env.possible_agents
+        ]
+    obs, info = env.reset(seed=seed)
+    return [obs], [info]
+
+
+def step_env(env: EvalEnv, actions: np.ndarray) -> tuple[list[dict], float, bool, bool, list[dict]]:
+    """One step with one move per robot: each robot's observation, the (team's) reward,
+    terminated, truncated and each robot's info."""
+    if isinstance(env, SATGraphTeamEnv):
+        agents = env.possible_agents
+        observations, rewards, terminations, truncations, infos = env.step(
+            {agent: int(action) for agent, action in zip(agents, actions, strict=True)}
+        )
+        first = agents[0]
+        return (
+            [observations[a] for a in agents],
+            rewards[first],
+            terminations[first],
+            truncations[first],
+            [infos[a] for a in agents],
+        )
+    obs, reward, terminated, truncated, info = env.step(int(actions[0]))
+    return [obs], reward, terminated, truncated, [info]
+
+
 class _Trace:
     """The per-step record of one episode, and the :class:`EpisodeResult` it becomes."""
 
-    def __init__(self, env: SATGraphEnv, seed: int) -> None:
+    def __init__(self, env: EvalEnv, seed: int) -> None:
         self.env, self.seed = env, seed
         self.search, self.track, self.found, self.target_h = [], [], [], []
         self.rewards, self.distances = [0.0], []
+        self.robots = env.world.robots.copy()
+        self.travelled = np.zeros(len(self.robots), dtype=np.int64)
         self.record()
 
     def record(self) -> None:
         world = self.env.world
+        # A masked move leaves a robot in place: only moves that change its node count.
+        self.travelled += world.robots != self.robots
+        self.robots = world.robots.copy()
         n = world.graph.num_nodes
         self.search.append(world.search_entropy_total)
         self.track.append(world.track_entropy_total)
@@ -94,19 +158,23 @@ class _Trace:
                 world.graph.transition_t,
             ),
             mean_target_distance=float(np.mean(self.distances)),
+            num_robots=len(self.robots),
+            robot_distance=tuple(int(d) for d in self.travelled),
         )
 
 
 def run_episode(
-    env: SATGraphEnv, agent: Agent, seed: int, max_steps: int | None = None
+    env: EvalEnv, agent: Agent, seed: int, max_steps: int | None = None
 ) -> EpisodeResult:
-    """Play one episode from ``env.reset(seed=seed)`` and record it."""
-    obs, info = env.reset(seed=seed)
+    """Play one episode from ``env.reset(seed=seed)`` and record it (every robot of a
+    team moved by ``agent.act_team``)."""
+    observations, infos = reset_env(env, seed)
     agent.reset(env, seed)
     trace = _Trace(env, seed)
     limit = env.config.max_steps if max_steps is None else max_steps
     for _ in range(limit):
-        obs, reward, terminated, truncated, info = env.step(agent.act(obs, info))
+        actions = agent.act_team(observations, infos)
+        observations, reward, terminated, truncated, infos = step_env(env, actions)
         trace.rewards.append(reward)
         trace.record()
         if terminated or truncated:
@@ -115,24 +183,25 @@ def run_episode(
 
 
 def run_episodes_batched(
-    envs: list[SATGraphEnv],
+    envs: list[EvalEnv],
     act_batch: Callable[[dict[str, np.ndarray]], np.ndarray],
     seeds: list[int],
     max_steps: int | None = None,
 ) -> list[EpisodeResult]:
     """Play one episode per env in lockstep, one batched decision per step.
 
-    ``act_batch`` maps stacked observations (leading axis: the episodes still running)
-    to one action each; it must not keep state across episodes (a learned policy).
-    Each episode is the one :func:`run_episode` plays from the same seed, as long as
-    the policy's decision for a sample does not depend on the other samples of its
-    batch (true of the graph policies: every graph of a batch is decoded apart).
+    ``act_batch`` maps stacked observations (leading axis: every robot of the episodes
+    still running, episode by episode, robots in robot order) to one action each; it must
+    not keep state across episodes (a learned policy). Each episode is the one
+    :func:`run_episode` plays from the same seed, as long as the policy's decision for a
+    sample does not depend on the other samples of its batch (true of the graph
+    policies: every graph of a batch is decoded apart).
     """
     if len(envs) != len(seeds):
         raise ValueError(f"need one seed per env, got {len(seeds)} seeds for {len(envs)} envs")
     if len({id(env) for env in envs}) != len(envs):
         raise ValueError("envs must be distinct objects: each plays its own episode")
-    observations = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds, strict=True)]
+    observations = [reset_env(env, seed)[0] for env, seed in zip(envs, seeds, strict=True)]
     traces = [_Trace(env, seed) for env, seed in zip(envs, seeds, strict=True)]
     running = list(range(len(envs)))
     limits = [env.config.max_steps if max_steps is None else max_steps for env in envs]
@@ -141,11 +210,15 @@ def run_episodes_batched(
         running = [i for i in running if step < limits[i]]
         if not running:
             break
-        batch = {k: np.stack([observations[i][k] for i in running]) for k in observations[0]}
-        actions = act_batch(batch)
+        rows = [obs for i in running for obs in observations[i]]
+        batch = {k: np.stack([obs[k] for obs in rows]) for k in rows[0]}
+        actions = np.asarray(act_batch(batch))
+        bounds = np.cumsum([0] + [len(observations[i]) for i in running])
         still = []
-        for i, action in zip(running, actions, strict=True):
-            observations[i], reward, terminated, truncated, _ = envs[i].step(int(action))
+        for i, start, stop in zip(running, bounds[:-1], bounds[1:], strict=True):
+            observations[i], reward, terminated, truncated, _ = step_env(
+                envs[i], actions[start:stop]
+            )
             traces[i].rewards.append(reward)
             traces[i].record()
             if not (terminated or truncated):

@@ -14,6 +14,9 @@ SUMMARY_METRICS = {
     "jbar": "J-bar",
     "entropy_decrease": "entropy decrease rate (end)",
     "discovered": "fraction discovered (end)",
+    "all_discovered": "all discovered (fraction of episodes)",
+    "all_discovered_step": "step all discovered (those episodes)",
+    "distance_mean": "distance per robot (steps)",
     "return": "return",
     **{c: f"{c.replace('_', ' ')} (fraction)" for c in metrics.CATEGORIES},
 }
@@ -43,11 +46,14 @@ def step_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
 
 
 def episode_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
-    """One row per episode: its summary metrics."""
+    """One row per episode: its summary metrics, the team's size, the step at which every
+    target had been discovered (NaN: never) and each robot's travelled distance
+    (``distance_robot_<i>``, lattice steps; ``distance_mean`` over the robots)."""
     rows = []
     for key, r in results:
         split = r.split()
         m = r.num_targets or np.nan  # no targets: tracking does not apply
+        found_all = r.all_discovered_step
         rows.append(
             {
                 **key,
@@ -61,9 +67,14 @@ def episode_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
                 "discovered": metrics.fraction_discovered(r.n_discovered[-1:], r.num_targets)[0]
                 if r.num_targets
                 else np.nan,
+                "all_discovered": float(np.isfinite(found_all)) if r.num_targets else np.nan,
+                "all_discovered_step": found_all,
                 "return": float(r.reward.sum()),
                 "mean_target_distance": r.mean_target_distance,
                 **{c: split[c] / m for c in metrics.CATEGORIES},
+                "num_robots": r.num_robots,
+                "distance_mean": float(np.mean(r.robot_distance)) if r.robot_distance else np.nan,
+                **{f"distance_robot_{i}": d for i, d in enumerate(r.robot_distance)},
             }
         )
     return pd.DataFrame(rows)
@@ -352,6 +363,97 @@ def jbar_vs_distance_plots(episodes: pd.DataFrame, out: Path, scenario: str) -> 
     return paths
 
 
+#: Fractions of the episode length at which ``robots`` plots the entropy decrease rate.
+ROBOTS_PLOT_FRACTIONS = (0.125, 0.25, 0.5, 1.0)
+
+
+def _errorbars(ax, frame: pd.DataFrame, x: str, y: str) -> None:
+    """One mean +- std line per agent of ``y`` against ``x`` (ticks at the values of x)."""
+    for agent, rows in frame.groupby("agent", sort=False):
+        stats = rows.groupby(x)[y].agg(["mean", "std"]).fillna(0.0)
+        ax.errorbar(
+            stats.index, stats["mean"], yerr=stats["std"], label=agent, capsize=3, marker="o"
+        )
+    ax.set_xticks(sorted(frame[x].unique()))
+
+
+def _without_robots(point: str) -> str:
+    """A point's label without its ``num_robots=`` part (the points a ``robots`` plot
+    joins into one figure)."""
+    parts = [p for p in point.split(",") if not p.startswith("num_robots=")]
+    return ",".join(parts) or "all"
+
+
+def robots_plots(
+    steps: pd.DataFrame, episodes: pd.DataFrame, out: Path, scenario: str
+) -> list[Path]:
+    """Team size sweeps (MODEL.md 11): against the number of robots R, per other point
+    (e.g. obstacle type), one line per agent (mean +- std over episodes):
+
+    * J-bar;
+    * the entropy decrease rate at fixed steps, :data:`ROBOTS_PLOT_FRACTIONS` of the
+      longest episode (one panel each);
+    * the step at which every target had been discovered; an episode in which some
+      target never was counts its length (a lower bound, said on the axis).
+    """
+    paths = []
+    episodes = episodes.assign(group=episodes["point"].map(_without_robots))
+    steps = steps.merge(
+        episodes[["agent", "member", "point", "episode", "num_robots", "group"]],
+        on=["agent", "member", "point", "episode"],
+    )
+    last = int(steps["step"].max())
+    marks = sorted({max(1, round(f * last)) for f in ROBOTS_PLOT_FRACTIONS})
+    for group, rows in episodes.groupby("group", sort=False):
+        slug = _slug(group)
+        if rows["jbar"].notna().any():
+            fig, ax = _axes(f"{scenario}: {group}", "robots R", "J-bar")
+            _errorbars(ax, rows, "num_robots", "jbar")
+            ax.legend(fontsize=8)
+            paths.append(_save(fig, out / f"jbar_vs_robots_{slug}.png"))
+        if rows["num_targets"].max() > 0:
+            fig, ax = _axes(
+                f"{scenario}: {group}",
+                "robots R",
+                "step every target was discovered\n(episode length if some never was)",
+            )
+            censored = rows.assign(
+                found=rows["all_discovered_step"].fillna(rows["steps"]).astype(float)
+            )
+            _errorbars(ax, censored, "num_robots", "found")
+            ax.legend(fontsize=8)
+            paths.append(_save(fig, out / f"all_discovered_vs_robots_{slug}.png"))
+
+        # Each episode's rate at each mark; an episode that ended earlier (a search that
+        # cleared the map) keeps its last value.
+        data = steps[steps["group"] == group]
+        keys = ["agent", "member", "point", "episode", "num_robots"]
+        fig, axes = _panels(len(marks), f"{scenario}: {group}")
+        for ax, mark in zip(axes, marks, strict=True):
+            at = data[data["step"] <= mark].groupby(keys, sort=False).tail(1)
+            _errorbars(ax, at, "num_robots", "entropy_decrease")
+            ax.set_title(f"step {mark}", fontsize=9)
+            ax.set_xlabel("robots R")
+            ax.set_ylim(0, 1.02)
+        axes[0].set_ylabel("entropy decrease rate")
+        axes[-1].legend(fontsize=7)
+        paths.append(_save(fig, out / f"entropy_decrease_vs_robots_{slug}.png"))
+    return paths
+
+
+def _panels(count: int, title: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, count, figsize=(3.2 * count, 3.6), sharey=True, squeeze=False)
+    fig.suptitle(title, fontsize=10)
+    for ax in axes[0]:
+        ax.grid(alpha=0.3)
+    return fig, list(axes[0])
+
+
 def _slug(text: str) -> str:
     return text.replace("=", "-").replace(",", "_").replace(" ", "")
 
@@ -369,4 +471,6 @@ def plots(kind: str, steps: pd.DataFrame, episodes: pd.DataFrame, out: Path, sce
         return jbar_vs_targets_plots(episodes, out, scenario)
     if kind == "jbar_vs_distance":
         return jbar_vs_distance_plots(episodes, out, scenario)
+    if kind == "robots":
+        return robots_plots(steps, episodes, out, scenario)
     raise ValueError(f"unknown plot kind {kind!r}")

@@ -88,13 +88,12 @@ def _setup(task: EpisodeTask) -> Any:
 
 def run_task(task: EpisodeTask) -> EpisodeResult:
     """Run one episode (in whatever process this is)."""
-    from sb3_satgraph.envs.satgraph_env import SATGraphEnv
-    from sb3_satgraph.evaluation.recorder import run_episode
+    from sb3_satgraph.evaluation.recorder import make_env, run_episode
 
     agent = _setup(task)
     options = _freeze({**dict(task.env_options), **agent.env_options})
     if options not in _ENVS:
-        _ENVS[options] = SATGraphEnv(**dict(options))
+        _ENVS[options] = make_env(dict(options))
     return run_episode(_ENVS[options], agent, task.seed)
 
 
@@ -107,12 +106,11 @@ def run_unit(unit: tuple[EpisodeTask, ...]) -> list[EpisodeResult]:
     """
     if len(unit) == 1:
         return [run_task(unit[0])]
-    from sb3_satgraph.envs.satgraph_env import SATGraphEnv
-    from sb3_satgraph.evaluation.recorder import run_episodes_batched
+    from sb3_satgraph.evaluation.recorder import make_env, run_episodes_batched
 
     agent = _setup(unit[0])
     options = {**dict(unit[0].env_options), **agent.env_options}
-    envs = [SATGraphEnv(**options) for _ in unit]
+    envs = [make_env(options) for _ in unit]
     return run_episodes_batched(envs, agent.act_batch, [t.seed for t in unit])
 
 

@@ -13,6 +13,13 @@ from typing import Any
 
 BASELINE_AGENTS = ("random", "lawnmower", "greedy", "nbv1", "nbv3")
 OBSTACLES = ("empty", "cluttered")
+#: Team sizes of ``team-21`` (MODEL.md 11).
+TEAM_SIZES = (1, 2, 4)
+#: Learned team policies (``team_column=True``) that ``team-21`` evaluates. None ships
+#: yet: add the name of a shipped team model here (e.g. ``"hetero:sat-team"`` for
+#: ``models/hetero-sat-team.zip``); a listed model that does not ship is skipped with a
+#: note, like every default learned agent.
+TEAM_LEARNED_AGENTS: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -31,7 +38,7 @@ class Scenario:
         Option -> values; every combination is one point.
     plots : tuple of str
         ``entropy_decrease``, ``discovered``, ``thresholds``, ``jbar_vs_targets``,
-        ``jbar_vs_distance``.
+        ``jbar_vs_distance``, ``robots`` (against the team size ``num_robots``).
     agents : tuple of str
         Default agents (learned ones that do not ship are skipped with a note).
     episodes : int
@@ -165,6 +172,20 @@ SCENARIOS: dict[str, Scenario] = {
                     ("thresholds",),
                 ),
             )
+        ),
+        Scenario(
+            name="team-21",
+            description=(
+                "A team of robots: search and track, 21x21, 20 targets, 1, 2 or 4 robots "
+                "(MODEL.md 11)"
+            ),
+            # max_steps is the sat default of the lattice: 2000 steps on 21x21.
+            env=dict(task="sat", grid_size=21, num_targets=20),
+            sweep={"obstacles": OBSTACLES, "num_robots": TEAM_SIZES},
+            plots=("robots", "discovered", "thresholds"),
+            # The baselines plan the team in robot order; independent play runs the
+            # single-robot model on every robot; then the learned team policies.
+            agents=(*BASELINE_AGENTS, "independent:hetero:sat", *TEAM_LEARNED_AGENTS),
         ),
         Scenario(
             name="demo",
