@@ -110,3 +110,32 @@ SATGraph-SAT-v0:
   callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
   env_kwargs:
     reward_scale: 0.1
+
+SATGraph-Team-v0:
+  # A team of robots (MODEL.md 11): SATGraph-SAT-v0 with num_robots robots (2 by default;
+  # --env-kwargs num_robots:4). One policy shared by every robot: satgraph-train builds
+  # the envs as a TeamVecEnv, one slot per robot (sb3_satgraph.training.use_team_vec_env),
+  # so n_envs counts team envs, a rollout holds n_envs x num_robots x n_steps samples (8000
+  # with two robots, as for one robot above) and n_timesteps counts samples (robot steps).
+  # team_column: the policy reads the 7th node column, the other robots on each node.
+  # --env-kwargs replaces env_kwargs: repeat reward_scale with num_robots.
+  policy: 'SATGraphPolicy'
+  policy_kwargs: "dict(gnn='hetero', hidden_dim=64, team_column=True)"
+  n_envs: 4
+  n_timesteps: !!float 3e6
+  n_steps: 1000
+  batch_size: 128
+  n_epochs: 30
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: !!float 2e-4
+  vf_coef: 0.5
+  clip_range: 0.2
+  ent_coef: 0.01
+  target_kl: 0.01
+  # One monitor line per team episode (its return is every robot's).
+  monitor_kwargs: "dict(info_keywords=('search_entropy', 'track_entropy', 'n_discovered', 'num_targets'))"
+  callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
+  env_kwargs:
+    reward_scale: 0.1
+    num_robots: 2

@@ -38,6 +38,7 @@ from sb3_satgraph.training.zoo import (
     latest_checkpoint,
     register_with_zoo,
     resolve_config,
+    use_team_vec_env,
 )
 
 PROG = "satgraph-train"
@@ -258,10 +259,15 @@ def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     state: dict[str, Any] = {"setup_done": False}
     restore: Callable[[], None] = _nothing
+    restore_vec_env: Callable[[], None] = _nothing
     try:
         zoo_argv = build_zoo_argv(argv)
         register_with_zoo()
         check_hyperparams(zoo_argv)
+        # A team id: every robot is one slot of the VecEnv rl-zoo builds (shared policy).
+        restore_vec_env = use_team_vec_env(
+            _option(zoo_argv, "--env"), _option(zoo_argv, "--vec-env")
+        )
         from rl_zoo3.train import train
 
         restore = _watch_zoo(state)
@@ -278,6 +284,7 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(2)
     finally:
         restore()
+        restore_vec_env()
     if "interrupted_at" in state:
         print(
             f"{PROG}: interrupted at step {state['interrupted_at']}; the model so far is "

@@ -223,3 +223,104 @@ class SATGraphTeamEnv(ParallelEnv):
             agent: {**world_info(self.world, self._invalid[i], robot=i), "robots": robots.copy()}
             for i, agent in enumerate(self.possible_agents)
         }
+
+
+def stacked_space(space: spaces.Dict, count: int) -> spaces.Dict:
+    """``space`` (a Dict of ``Box`` es) with a leading axis of ``count`` on every key."""
+    return spaces.Dict(
+        {
+            key: spaces.Box(
+                np.broadcast_to(box.low, (count, *box.shape)).copy(),
+                np.broadcast_to(box.high, (count, *box.shape)).copy(),
+                dtype=box.dtype,
+            )
+            for key, box in space.spaces.items()
+        }
+    )
+
+
+class TeamJointEnv(gym.Env):
+    """The whole team as one Gymnasium env: the form rl-zoo and SB3's ``make_vec_env`` build.
+
+    ``gym.make("SATGraph-Team-v0", num_robots=R, ...)`` returns it. It is what
+    :class:`~sb3_satgraph.envs.vec_env.TeamVecEnv` splits into one SB3 slot per robot,
+    so that one shared policy is trained on every robot's observations (parameter
+    sharing); a policy is never fed the joint observation itself.
+
+    Takes every option of :class:`SATGraphTeamEnv` (``num_robots`` included) and wraps
+    one (``self.team``).
+
+    Notes
+    -----
+    Observation: every robot's observation of :class:`SATGraphTeamEnv` stacked on a
+    leading robot axis (``x`` is ``(R, max_nodes, features)``), robot order. Action: a
+    ``MultiDiscrete([4] * R)`` joint move. Reward: the team's. Info: robot 0's info of the
+    team env (``robots`` holds every robot's cell) plus ``invalid_actions``, the ``(R,)``
+    flags of every robot. ``action_masks()`` is ``(R, 4)``. Seeding as for the team env.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": SATGraphTeamEnv.metadata["render_fps"]}
+
+    def __init__(self, **options: Any) -> None:
+        self.team = SATGraphTeamEnv(**options)
+        self.render_mode = self.team.render_mode
+        self.num_robots = self.team.num_robots
+        #: One robot's observation space (the space of a :class:`TeamVecEnv` slot).
+        self.robot_observation_space = self.team.observation_space(self.team.possible_agents[0])
+        self.observation_space = stacked_space(self.robot_observation_space, self.num_robots)
+        self.action_space = spaces.MultiDiscrete([len(Action)] * self.num_robots)
+
+    @property
+    def config(self):
+        """The world's options (:class:`~sb3_satgraph.world.WorldConfig`)."""
+        return self.team.config
+
+    @property
+    def world(self) -> SearchTrackWorld:
+        """The team's world."""
+        return self.team.world
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Start an episode; the same ``seed`` gives the team env's episode of that seed."""
+        super().reset(seed=seed)
+        observations, infos = self.team.reset(seed=seed, options=options)
+        return self._joint(observations), self._info(infos)
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
+        """Move every robot: ``action`` holds one direction per robot, in robot order."""
+        moves = np.asarray(action).reshape(-1)
+        if len(moves) != self.num_robots:
+            raise ValueError(
+                f"action must hold one direction per robot ({self.num_robots}), got {action!r}"
+            )
+        agents = self.team.possible_agents
+        observations, rewards, terminations, truncations, infos = self.team.step(
+            dict(zip(agents, moves.tolist(), strict=True))
+        )
+        first = agents[0]
+        return (
+            self._joint(observations),
+            rewards[first],
+            terminations[first],
+            truncations[first],
+            self._info(infos),
+        )
+
+    def action_masks(self) -> np.ndarray:
+        """``(R, 4)`` bool: the valid directions of every robot, robot order."""
+        return np.stack([self.world.action_mask(i) for i in range(self.num_robots)])
+
+    def render(self) -> np.ndarray | None:
+        """An RGB frame of the team (:meth:`SATGraphTeamEnv.render`)."""
+        return self.team.render()
+
+    def _joint(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        per_robot = [observations[agent] for agent in self.team.possible_agents]
+        return {key: np.stack([obs[key] for obs in per_robot]) for key in per_robot[0]}
+
+    def _info(self, infos: dict[str, dict[str, Any]]) -> dict[str, Any]:
+        agents = self.team.possible_agents
+        invalid = np.array([infos[agent]["invalid_action"] for agent in agents], dtype=bool)
+        return {**infos[agents[0]], "invalid_actions": invalid}

@@ -107,6 +107,12 @@ def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -
             "observation_space must be the padded graph Dict of a SATGraph env with keys "
             f"{OBSERVATION_KEYS}, got {observation_space}"
         )
+    if len(observation_space["x"].shape) != 2:
+        raise ValueError(
+            "observation_space: x must be (max_nodes, features), one robot's graph, got "
+            f"{observation_space['x'].shape}; a team env's joint observation (a leading "
+            "robot axis) is split into one slot per robot by sb3_satgraph.envs.TeamVecEnv"
+        )
     if not isinstance(action_space, spaces.Discrete) or action_space.n != NUM_ACTIONS:
         raise ValueError(f"action_space must be Discrete(4), got {action_space}")
 

@@ -3,7 +3,9 @@
 rl-zoo3 resolves an algorithm name through ``rl_zoo3.utils.ALGOS``, a policy name through
 the algorithm's ``policy_aliases`` and an Optuna sampler through
 ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER``; :func:`register_with_zoo` adds ours to
-those tables, so ``zoo_configs/*.yml`` name everything with literals.
+those tables, so ``zoo_configs/*.yml`` name everything with literals. A team id
+(``SATGraph-Team-v0``) trains one shared policy on every robot: :func:`use_team_vec_env`
+makes rl-zoo build its envs as a :class:`~sb3_satgraph.envs.vec_env.TeamVecEnv`.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import re
 import sys
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -119,6 +122,56 @@ def register_with_zoo() -> None:
     for algo_name in ("ppo", "ppo_mask"):
         hyperparams_opt.HYPERPARAMS_SAMPLER[algo_name] = _sample_graph_ppo_params
         hyperparams_opt.HYPERPARAMS_CONVERTER[algo_name] = _convert_graph_ppo_params
+
+
+def use_team_vec_env(env_id: str | None, vec_env: str | None = None) -> Callable[[], None]:
+    """Make rl-zoo build the envs of a team id as a ``TeamVecEnv`` (one slot per robot).
+
+    rl-zoo builds every env with SB3's ``make_vec_env`` and its ``VecEnv`` class, which
+    ``ExperimentManager.default_vec_env_cls`` overrides (for training and the evaluation
+    during training). For a team id (:func:`~sb3_satgraph.envs.is_team_env_id`)
+    it is set to :class:`~sb3_satgraph.envs.vec_env.TeamVecEnv`, so ``n_envs`` team envs
+    of R robots give ``n_envs * R`` slots of one shared policy; other ids are left alone.
+
+    Parameters
+    ----------
+    env_id : str or None
+        The ``--env`` of the command line.
+    vec_env : str or None
+        Its ``--vec-env``; ``subproc`` is refused for a team id (TeamVecEnv steps its team
+        envs in this process).
+
+    Returns
+    -------
+    callable
+        Puts rl-zoo's default back.
+
+    Raises
+    ------
+    ValueError
+        For ``--vec-env subproc`` with a team id.
+    """
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    import sb3_satgraph  # noqa: F401  (registers the envs)
+    from sb3_satgraph.envs import is_team_env_id
+
+    if env_id is None or not is_team_env_id(env_id):
+        return lambda: None
+    if vec_env not in (None, "dummy"):
+        raise ValueError(
+            f"--vec-env {vec_env}: {env_id} is a team env; its robots are the slots of a "
+            "TeamVecEnv, which steps the team envs in this process (leave out --vec-env)"
+        )
+    from sb3_satgraph.envs.vec_env import TeamVecEnv
+
+    previous = ExperimentManager.default_vec_env_cls
+    ExperimentManager.default_vec_env_cls = TeamVecEnv
+
+    def restore() -> None:
+        ExperimentManager.default_vec_env_cls = previous
+
+    return restore
 
 
 _CHECKPOINT = re.compile(r"rl_model_(\d+)_steps\.zip$")
@@ -232,4 +285,5 @@ __all__ = [
     "resolve_config",
     "latest_checkpoint",
     "register_with_zoo",
+    "use_team_vec_env",
 ]
