@@ -9,6 +9,7 @@ import pytest
 from pettingzoo.test import parallel_api_test
 
 from sb3_satgraph import SATGraphEnv
+from sb3_satgraph.baselines import BASELINES, GreedyAgent, LawnmowerAgent, NBVAgent
 from sb3_satgraph.envs import SATGraphTeamEnv
 from sb3_satgraph.envs.observation import (
     DX,
@@ -23,7 +24,7 @@ from sb3_satgraph.envs.observation import (
     observation_space,
 )
 from sb3_satgraph.envs.rendering import ROBOT_COLORS
-from sb3_satgraph.world import SearchTrackWorld, WorldConfig
+from sb3_satgraph.world import Action, SearchTrackWorld, WorldConfig
 
 from .conftest import make_world, random_valid_action
 
@@ -455,3 +456,294 @@ def test_policy_takes_the_team_column_when_told():
     for agent, o in obs.items():
         action = int(policy.predict_graph(o))
         assert o["action_mask"][action] == 1, agent
+
+
+# ------------------------------------------------------ team baselines (MODEL.md 11)
+def _team_play(agent, env, seed: int, steps: int) -> tuple[list[list[int]], list]:
+    """Play ``env`` (a team env) with ``agent.act_team``; every move must be valid."""
+    observations, infos = env.reset(seed=seed)
+    agent.reset(env, seed)
+    actions, rewards = [], []
+    for _ in range(steps):
+        obs = [observations[a] for a in env.possible_agents]
+        moves = agent.act_team(obs, [infos[a] for a in env.possible_agents])
+        for o, move in zip(obs, moves, strict=True):
+            assert o["action_mask"][move] == 1, "a team baseline chose a masked move"
+        actions.append(moves.tolist())
+        observations, reward, terms, truncs, infos = env.step(
+            dict(zip(env.possible_agents, moves.tolist(), strict=True))
+        )
+        rewards.append(reward["robot_0"])
+        if not env.agents:
+            break
+    return actions, rewards
+
+
+@pytest.mark.parametrize("name", sorted(BASELINES))
+@pytest.mark.parametrize("options", REPLAY_CONFIGS[:1] + REPLAY_CONFIGS[2:])
+def test_team_baselines_with_one_robot_choose_what_the_single_robot_planners_choose(name, options):
+    options = {**options, "grid_size": 9, "max_steps": 40}
+    single, team = SATGraphEnv(**options), SATGraphTeamEnv(num_robots=1, **options)
+    for seed in (0, 1, 2):
+        obs, info = single.reset(seed=seed)
+        alone = BASELINES[name]()
+        alone.reset(single, seed)
+        expected, rewards = [], []
+        for _ in range(40):
+            action = alone.act(obs, info)
+            expected.append([action])
+            obs, reward, terminated, truncated, info = single.step(action)
+            rewards.append(reward)
+            if terminated or truncated:
+                break
+        assert _team_play(BASELINES[name](), team, seed, 40) == (expected, rewards), (name, seed)
+
+
+@pytest.mark.parametrize("name", sorted(BASELINES))
+def test_team_baselines_make_valid_reproducible_moves(name):
+    env = SATGraphTeamEnv(task="sat", grid_size=9, num_targets=3, max_steps=30, num_robots=3)
+    first = _team_play(BASELINES[name](), env, seed=4, steps=30)
+    assert first == _team_play(BASELINES[name](), env, seed=4, steps=30)
+    assert len(first[0]) == 30 and all(len(moves) == 3 for moves in first[0])
+
+
+def test_robot_knowledge_is_each_robots_own():
+    from sb3_satgraph.world.knowledge import RobotKnowledge
+
+    world = make_world(3, grid_size=9, num_targets=2, num_robots=3)
+    for i in range(3):
+        view = RobotKnowledge(world, i)
+        assert view.index == i and view.robot == world.robots[i]
+        assert np.array_equal(view.action_mask(), world.action_mask(i))
+        assert np.array_equal(view.search_entropy, world.search_entropy)  # the team's map
+    for bad in (-1, 3):
+        with pytest.raises(ValueError, match="index"):
+            RobotKnowledge(world, bad)
+
+
+def test_act_team_takes_one_observation_per_robot():
+    env = SATGraphTeamEnv(grid_size=7, num_targets=1, num_robots=2)
+    observations, infos = env.reset(seed=0)
+    agent = BASELINES["random"]()
+    agent.reset(env, 0)
+    with pytest.raises(ValueError, match="one entry per robot"):
+        agent.act_team([observations["robot_0"]], [infos["robot_0"]])
+
+
+def _blank_search(num_robots: int, size: int = 9):
+    """A search env whose maps the test sets by hand (no diffusion, no targets)."""
+    options = dict(
+        task="search", grid_size=size, obstacles="empty", num_targets=0, diffusion_coef=0.0
+    )
+    if num_robots == 1:
+        env = SATGraphEnv(**options)
+    else:
+        env = SATGraphTeamEnv(num_robots=num_robots, **options)
+    env.reset(seed=0)
+    return env
+
+
+def test_team_greedy_never_sends_two_robots_to_the_same_of_two_equal_goals():
+    # Unknown: one node west and one east of (4, 4). From (4, 4) the nearest views of
+    # either are 2 hops away, from (0, 4) 5 hops: for each robot alone the two goals tie.
+    west, east = (4, 1), (4, 7)
+
+    def place(env, robots):
+        world = env.world
+        world.robots[:] = [_cell_node(world, *cell) for cell in robots]
+        world.search_entropy[:] = 0.0
+        world.search_entropy[[_cell_node(world, *west), _cell_node(world, *east)]] = 1.0
+        return world
+
+    def side(world, goal):
+        return "west" if world.graph.cells[goal, 1] < 4 else "east"
+
+    for start in ((4, 4), (0, 4)):  # each robot alone picks either side, by its coin
+        env = _blank_search(1)
+        world = place(env, [start])
+        sides = set()
+        for seed in range(16):
+            agent = GreedyAgent()
+            agent.reset(env, seed)
+            agent.act({}, {})
+            sides.add(side(world, agent.plans[0]))
+        assert sides == {"west", "east"}, start
+
+    env = _blank_search(2)
+    world = place(env, [(4, 4), (0, 4)])
+    firsts = set()
+    for seed in range(16):
+        agent = GreedyAgent()
+        agent.reset(env, seed)
+        agent.act_team([{}, {}], [{}, {}])
+        goals = agent.plans
+        assert goals[0] != goals[1]
+        assert side(world, goals[0]) != side(world, goals[1]), seed
+        firsts.add(side(world, goals[0]))
+    assert firsts == {"west", "east"}  # robot 0 still breaks its own tie
+
+
+def test_team_nbv_scores_a_robot_with_the_earlier_robots_sequence_applied():
+    # Both robots on (4, 4); unknown: three nodes at column 6 (seen by moving east) and two
+    # at column 2 (seen by moving west). Alone, east is best for either; in a team, robot 0
+    # takes east and robot 1, with robot 0's view applied, west.
+    def place(env):
+        world = env.world
+        world.robots[:] = _cell_node(world, 4, 4)
+        world.search_entropy[:] = 0.0
+        for cell in ((3, 6), (4, 6), (5, 6), (3, 2), (4, 2)):
+            world.search_entropy[_cell_node(world, *cell)] = 1.0
+
+    alone = _blank_search(1)
+    place(alone)
+    team = _blank_search(2)
+    place(team)
+    for seed in range(6):
+        agent = NBVAgent(hops=3, horizon=1)
+        agent.reset(alone, seed)
+        assert agent.act({}, {}) == Action.EAST
+        agent = NBVAgent(hops=3, horizon=1)
+        agent.reset(team, seed)
+        assert agent.act_team([{}, {}], [{}, {}]).tolist() == [Action.EAST, Action.WEST]
+        assert [path.tolist() for path in agent.plans] == [
+            [_cell_node(team.world, 4, 5)],
+            [_cell_node(team.world, 4, 3)],
+        ]
+
+
+def test_lawnmower_splits_the_lanes_among_the_robots():
+    from sb3_satgraph.baselines.lawnmower import split_lanes, sweep_lanes
+
+    lanes = sweep_lanes(9, 1)
+    assert lanes == [1, 4, 7]
+    assert split_lanes(lanes, 1) == [[1, 4, 7]]
+    assert split_lanes(lanes, 2) == [[1, 4], [7]]
+    assert split_lanes(lanes, 3) == [[1], [4], [7]]
+    assert split_lanes(lanes, 4) == [[1], [4], [7], [1]]  # more robots than lanes: shared
+    assert split_lanes(sweep_lanes(21, 1), 4) == [[1, 4], [7, 10], [13, 16], [19]]
+
+    # sat: no early end once the map is cleared.
+    env = SATGraphTeamEnv(
+        task="sat", grid_size=9, obstacles="empty", num_targets=1, num_robots=3, max_steps=400
+    )
+    observations, infos = env.reset(seed=1)
+    agent = LawnmowerAgent()
+    agent.reset(env, 1)
+    assert agent.lanes == [[1], [4], [7]]
+    # Each robot ends up sweeping its own lane: after reaching it, it never leaves it.
+    rows = [set() for _ in range(3)]
+    for t in range(60):
+        moves = agent.act_team([observations[a] for a in env.possible_agents], [{}] * 3)
+        observations, *_ = env.step(dict(zip(env.possible_agents, moves.tolist(), strict=True)))
+        if t >= 20:
+            for i, cell in enumerate(env.world.graph.cells[env.world.robots]):
+                rows[i].add(int(cell[0]))
+    assert rows == [{1}, {4}, {7}]
+
+
+def test_a_team_of_lawnmowers_clears_an_empty_map_sooner():
+    def steps_to_clear(num_robots: int) -> int:
+        env = _blank_search(num_robots, size=11)
+        env.reset(seed=2)
+        agent = LawnmowerAgent()
+        agent.reset(env, 2)
+        for t in range(1, 400):
+            moves = agent.act_team([{}] * num_robots, [{}] * num_robots)
+            if num_robots == 1:
+                env.step(int(moves[0]))
+            else:
+                env.step(dict(zip(env.possible_agents, moves.tolist(), strict=True)))
+            if env.world.search_entropy.max() == 0.0:
+                return t
+        raise AssertionError("the map was never cleared")
+
+    one, two, four = steps_to_clear(1), steps_to_clear(2), steps_to_clear(4)
+    assert four < two < one
+
+
+# ------------------------------------------------------------- the harness
+def test_all_discovered_step():
+    from sb3_satgraph.evaluation.metrics import all_discovered_step
+
+    assert all_discovered_step(np.array([0, 1, 1, 3, 3]), 3) == 3.0
+    assert all_discovered_step(np.array([2, 2]), 2) == 0.0  # all known at reset (track)
+    assert np.isnan(all_discovered_step(np.array([0, 1, 2]), 3))  # one never found
+    assert np.isnan(all_discovered_step(np.array([0, 0]), 0))  # no targets
+
+
+def test_episodes_record_each_robots_distance_and_the_team_size():
+    from sb3_satgraph.evaluation import run_episode
+    from sb3_satgraph.evaluation.recorder import make_env
+
+    options = dict(task="sat", grid_size=7, num_targets=2, max_steps=15)
+    env = make_env({**options, "num_robots": 3})
+    assert isinstance(env, SATGraphTeamEnv)
+    assert isinstance(make_env(options), SATGraphEnv)
+    # Random moves are always valid, so every robot moves every step.
+    result = run_episode(env, BASELINES["random"](), seed=1)
+    assert result.num_robots == 3 and result.robot_distance == (15, 15, 15)
+    # Lawnmower robots that have reached their lane walk it; the count is of node changes.
+    result = run_episode(env, LawnmowerAgent(), seed=1)
+    assert len(result.robot_distance) == 3 and all(0 < d <= 15 for d in result.robot_distance)
+
+
+def test_independent_play_runs_the_single_robot_model_on_every_robots_own_view():
+    from sb3_satgraph.evaluation import run_episode
+    from sb3_satgraph.evaluation.agents import check_agent, is_learned, make_agent
+
+    spec = "independent:hetero:sat"
+    assert is_learned(spec) and check_agent(spec) == check_agent("hetero:sat")
+    plain, independent = make_agent("hetero:sat"), make_agent(spec)
+    options = dict(task="sat", grid_size=7, num_targets=2, max_steps=12, **plain.env_options)
+    # One robot: exactly the single-robot model's episode.
+    env = SATGraphEnv(**options)
+    a, b = run_episode(env, plain, 3), run_episode(env, independent, 3)
+    assert np.array_equal(a.target_entropy, b.target_entropy) and a.robot_distance == (
+        b.robot_distance
+    )
+    # A team: each robot's move is the model's on its view without the team column.
+    team = SATGraphTeamEnv(num_robots=2, **options)
+    observations, _ = team.reset(seed=3)
+    obs = [observations[agent] for agent in team.possible_agents]
+    independent.reset(team, 3)
+    moves = independent.act_team(obs, [{}, {}])
+    for o, move in zip(obs, moves, strict=True):
+        view = {**o, "x": np.delete(o["x"], OTHER_ROBOTS, axis=-1)}
+        assert move == plain.model.policy.predict_graph(view)
+    plain.reset(team, 3)
+    with pytest.raises(ValueError, match="independent:hetero:sat"):
+        plain.act_team(obs, [{}, {}])
+
+
+def test_team_21_runs_on_a_tiny_override_and_reports_the_team(tmp_path, capsys):
+    import pandas as pd
+
+    from sb3_satgraph.cli.evaluate import main as eval_main
+    from sb3_satgraph.evaluation import SCENARIOS
+
+    scenario = SCENARIOS["team-21"]
+    assert scenario.sweep["num_robots"] == (1, 2, 4)
+    assert "independent:hetero:sat" in scenario.agents and "robots" in scenario.plots
+    out = tmp_path / "team"
+    argv = ["--scenario", "team-21", "--episodes", "1", "--workers", "1", "--out", str(out)]
+    argv += ["--agents", "random,greedy,nbv1,lawnmower,independent:hetero:sat"]
+    for item in ("grid_size=7", "max_steps=12", "num_targets=3"):
+        argv += ["--set", item]
+    assert eval_main(argv) == 0
+    episodes = pd.read_csv(out / "episodes.csv")
+    points = {f"obstacles={o},num_robots={r}" for o in ("empty", "cluttered") for r in (1, 2, 4)}
+    assert set(episodes["point"]) == points
+    assert sorted(episodes["num_robots"].unique()) == [1, 2, 4]
+    four = episodes[episodes["num_robots"] == 4]
+    assert four[[f"distance_robot_{i}" for i in range(4)]].notna().all().all()
+    one = episodes[episodes["num_robots"] == 1]
+    assert one["distance_robot_1"].isna().all() and (one["distance_robot_0"] > 0).all()
+    found = episodes.dropna(subset=["all_discovered_step"])
+    assert (found["all_discovered"] == 1).all() and (found["all_discovered_step"] <= 12).all()
+    summary = pd.read_csv(out / "summary.csv")
+    for column in ("all_discovered_mean", "all_discovered_step_mean", "distance_mean_mean"):
+        assert column in summary
+    assert "distance per robot" in (out / "summary.md").read_text()
+    plots = {path.name for path in (out / "plots").iterdir()}
+    for name in ("jbar_vs_robots", "entropy_decrease_vs_robots", "all_discovered_vs_robots"):
+        assert {f"{name}_obstacles-{o}.png" for o in ("empty", "cluttered")} <= plots

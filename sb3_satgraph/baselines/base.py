@@ -108,6 +108,12 @@ class Agent(ABC):
         return actions
 
     # ------------------------------------------------------------ team planning
+    @property
+    def plans(self) -> list[Any]:
+        """The plan each robot committed when last planned, robot order (``None``: none):
+        greedy's goal node, NBV's sequence of nodes."""
+        return list(self._plans)
+
     def _commit(self, plan: Any) -> None:
         """Record the plan of robot :attr:`robot_index` for the robots planned after it."""
         self._plans[self.robot_index] = plan
