@@ -230,3 +230,46 @@ def test_satgraph_enjoy_points_a_team_to_satgraph_eval(tmp_path):
         timeout=120,
     )
     assert done.returncode == 2 and "satgraph-eval" in done.stderr
+
+
+def test_rl_zoo_builds_team_vec_envs_and_team_trials_only_for_team_ids():
+    from rl_zoo3 import hyperparams_opt
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    from sb3_satgraph.training import register_with_zoo
+    from sb3_satgraph.training.zoo import use_team_vec_env
+
+    register_with_zoo()
+    trial = dict(
+        batch_size_pow=5,
+        n_steps_pow=6,
+        one_minus_gamma=0.01,
+        one_minus_gae_lambda=0.05,
+        learning_rate=1e-4,
+        ent_coef=0.0,
+        clip_range=0.2,
+        n_epochs=1,
+        max_grad_norm=0.5,
+        gnn="hetero",
+        hidden_dim=32,
+    )
+    use_team_vec_env("SATGraph-SAT-v0")()  # not a team: nothing changes
+    assert ExperimentManager.default_vec_env_cls is None
+    restore = use_team_vec_env("SATGraph-Team-v0")
+    try:
+        assert ExperimentManager.default_vec_env_cls is TeamVecEnv
+        converted = hyperparams_opt.HYPERPARAMS_CONVERTER["ppo"](dict(trial))
+        assert converted["policy_kwargs"] == {
+            "gnn": "hetero",
+            "hidden_dim": 32,
+            "team_column": True,
+        }
+    finally:
+        restore()
+    assert ExperimentManager.default_vec_env_cls is None
+    assert (
+        "team_column"
+        not in hyperparams_opt.HYPERPARAMS_CONVERTER["ppo"](dict(trial))["policy_kwargs"]
+    )
+    with pytest.raises(ValueError, match="--vec-env subproc"):
+        use_team_vec_env("SATGraph-Team-v0", "subproc")

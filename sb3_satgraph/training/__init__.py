@@ -6,6 +6,7 @@ from sb3_satgraph.training.zoo import (
     default_config,
     latest_checkpoint,
     register_with_zoo,
+    use_team_vec_env,
 )
 
 __all__ = [
@@ -14,4 +15,5 @@ __all__ = [
     "default_config",
     "latest_checkpoint",
     "register_with_zoo",
+    "use_team_vec_env",
 ]

@@ -163,15 +163,40 @@ def use_team_vec_env(env_id: str | None, vec_env: str | None = None) -> Callable
             f"--vec-env {vec_env}: {env_id} is a team env; its robots are the slots of a "
             "TeamVecEnv, which steps the team envs in this process (leave out --vec-env)"
         )
+    from rl_zoo3 import hyperparams_opt
+
     from sb3_satgraph.envs.vec_env import TeamVecEnv
 
     previous = ExperimentManager.default_vec_env_cls
     ExperimentManager.default_vec_env_cls = TeamVecEnv
+    # -optimize: a trial's policy_kwargs replace the config's, so the team column that
+    # the team env's observation carries is added back to every sampled trial.
+    tables = (hyperparams_opt.HYPERPARAMS_SAMPLER, hyperparams_opt.HYPERPARAMS_CONVERTER)
+    saved = [dict(table) for table in tables]
+    for table in tables:
+        for algo in ("ppo", "ppo_mask"):
+            if table.get(algo) in (_sample_graph_ppo_params, _convert_graph_ppo_params):
+                table[algo] = _with_team_column(table[algo])
 
     def restore() -> None:
         ExperimentManager.default_vec_env_cls = previous
+        for table, before in zip(tables, saved, strict=True):
+            table.clear()
+            table.update(before)
 
     return restore
+
+
+def _with_team_column(function: Callable[..., dict[str, Any]]) -> Callable[..., dict[str, Any]]:
+    """``function`` (a sampler or converter of ours) with ``team_column=True`` added to
+    the policy kwargs it returns."""
+
+    def team(*args: Any) -> dict[str, Any]:
+        params = function(*args)
+        params["policy_kwargs"] = {**params.get("policy_kwargs", {}), "team_column": True}
+        return params
+
+    return team
 
 
 _CHECKPOINT = re.compile(r"rl_model_(\d+)_steps\.zip$")
