@@ -1,0 +1,110 @@
+"""Train (or resume) the shipped team model and export it into sb3_satgraph/models/.
+
+    python scripts/train_team_model.py --from hetero-sat --num-robots 2 --steps 120000
+
+Recipe ``team-warm-start``: the team model starts as independent play of the shipped
+single-robot model ``--from`` (``sb3_satgraph.training.team.team_model_from_single``: the
+same network with a zero weight on the team column), then ``--steps`` robot steps of PPO
+fine-tuning on ``SATGraph-Team-v0`` with ``zoo_configs/ppo_finetune.yml``
+(``satgraph-train -i``), checkpointed into ``logs/pretrained/<name>/`` and resumed from
+the newest checkpoint when run again. Writes ``sb3_satgraph/models/<from>-team.zip`` and
+its ``.json`` (recipe, initial model and its hash, team size, steps, wall-clock, commit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from stable_baselines3 import PPO
+
+from sb3_satgraph.cli.imitate import zoo_entry
+from sb3_satgraph.evaluation.runner import file_hash
+from sb3_satgraph.pretrained import load_pretrained, model_path, write_metadata
+from sb3_satgraph.training.team import team_model_from_single
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV_ID = "SATGraph-Team-v0"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--from", dest="single", default="hetero-sat", help="shipped model")
+    parser.add_argument("--num-robots", type=int, default=2)
+    parser.add_argument("--steps", type=int, required=True, help="robot steps of PPO")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--save-freq", type=int, default=8000, help="team steps")
+    parser.add_argument("--variant", default="", help="suffix, e.g. seed2")
+    args = parser.parse_args()
+    name = f"{args.single}-team" + (f"-{args.variant}" if args.variant else "")
+    log_root = ROOT / "logs" / "pretrained" / name
+    log_root.mkdir(parents=True, exist_ok=True)
+    env_kwargs = {**zoo_entry("ppo_finetune", ENV_ID)["env_kwargs"], "num_robots": args.num_robots}
+    start = time.time()
+    initial = log_root / "initial.zip"
+    if not initial.is_file():
+        single = load_pretrained(args.single)
+        extra = {k: v for k, v in env_kwargs.items() if k not in ("num_robots",)}
+        extra.pop("observation_channels", None)  # the single model's own are used
+        team_model_from_single(single, args.num_robots, args.seed, extra).save(initial)
+    command = [
+        str(Path(sys.executable).with_name("satgraph-train")),
+        *("--algo", "ppo", "--env", ENV_ID, "--seed", str(args.seed)),
+        *("-n", str(args.steps), "-f", str(log_root), "--save-freq", str(args.save_freq)),
+        *("--eval-freq", "-1", "--log-interval", "1", "--conf-file", "ppo_finetune"),
+        "--env-kwargs",
+        *(f"{key}:{value!r}" for key, value in env_kwargs.items()),
+    ]
+    checkpoints = list((log_root / "ppo").glob(f"{ENV_ID}_*/rl_model_*_steps.zip"))
+    finals = list((log_root / "ppo").glob(f"{ENV_ID}_*/{ENV_ID}.zip"))
+    newest = max((int(p.stem.split("_")[2]) for p in checkpoints), default=0)
+    if not (finals and newest >= args.steps):
+        if checkpoints:
+            folder = max(checkpoints, key=lambda p: int(p.stem.split("_")[2])).parent
+            command += ["--resume", str(folder)]
+        else:
+            command += ["-i", str(initial)]
+        subprocess.run(command, check=True, cwd=ROOT)
+    final = max((log_root / "ppo").glob(f"{ENV_ID}_*/{ENV_ID}.zip"), key=os.path.getmtime)
+    model = PPO.load(final, device="cpu")
+    out = ROOT / "sb3_satgraph" / "models"
+    shutil.copy(final, out / f".{name}.zip.tmp")
+    os.replace(out / f".{name}.zip.tmp", out / f"{name}.zip")
+    commit = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    meta = {
+        "name": name,
+        "env_id": ENV_ID,
+        "task": "sat",
+        "gnn": "hetero",
+        "algo": "ppo",
+        "seed": args.seed,
+        "timesteps": int(model.num_timesteps),
+        "config": "zoo_configs/ppo_finetune.yml",
+        "overrides": [],
+        "w_search": 1.0,
+        "w_track": 1.0,
+        "recipe": "team-warm-start",
+        "initial_model": args.single,
+        "initial_model_sha256": file_hash(model_path(args.single)),
+        "num_robots": args.num_robots,
+        "team_column": True,
+        "observation_channels": list(env_kwargs.get("observation_channels", [])),
+        "abstract_input": model.policy.features_extractor.network.abstract_input,
+        "ppo_steps": int(model.num_timesteps),
+        "wall_clock_s": round(time.time() - start, 1),
+        "git_commit": commit,
+    }
+    write_metadata(out / f"{name}.zip", meta)
+    print(json.dumps(meta, indent=2))
+
+
+if __name__ == "__main__":
+    main()
