@@ -56,6 +56,38 @@ NOTEBOOKS = {
     ),
 }
 
+TEAM = [
+    nbf.v4.new_markdown_cell(
+        "# A team of robots (MODEL.md 11)\n\n"
+        "R robots share one search map and one set of beliefs (information is shared) and "
+        "each chooses its own move from its own view (decisions are not). The env is a "
+        "PettingZoo `ParallelEnv`; the harness runs team planners (each robot plans in robot "
+        "order, knowing the plans before it), independent play of a single-robot model and "
+        "the learned team policy, which starts as independent play and is fine-tuned by PPO "
+        "on the team."
+    ),
+    nbf.v4.new_code_cell("""\
+import matplotlib.pyplot as plt
+import numpy as np
+from sb3_satgraph.envs import SATGraphTeamEnv
+
+env = SATGraphTeamEnv(num_robots=3, grid_size=15, num_targets=6, render_mode="rgb_array")
+observations, infos = env.reset(seed=0)
+rng = np.random.default_rng(0)
+for _ in range(20):
+    actions = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in observations.items()}
+    observations, rewards, terminations, truncations, infos = env.step(actions)
+print(infos["robot_0"]["robots"], rewards)
+plt.imshow(env.render()); plt.axis("off");"""),
+    nbf.v4.new_markdown_cell(
+        "## 21x21 maps, 20 targets, 1, 2 or 4 robots (`team-21`)\n\n"
+        "J-bar, the entropy removed at fixed steps and the time until every target has been "
+        "discovered, against the team size."
+    ),
+    nbf.v4.new_code_cell(SETUP),
+    nbf.v4.new_code_cell('result = run_experiment("team-21")\nshow(result)'),
+]
+
 TOUR = [
     nbf.v4.new_markdown_cell(
         "# A tour: the environment, its graph observation, the policy and a training run"
@@ -117,7 +149,8 @@ for agent in (RandomAgent(), LearnedAgent(model, "ppo")):
 def main() -> None:
     (ROOT / "notebooks").mkdir(exist_ok=True)
     metadata = {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}}
-    for name, cells in {"01_tour.ipynb": TOUR, **NOTEBOOKS}.items():
+    notebooks = {"01_tour.ipynb": TOUR, **NOTEBOOKS, "06_team.ipynb": TEAM}
+    for name, cells in notebooks.items():
         nb = nbf.v4.new_notebook(cells=cells, metadata=metadata)
         nbf.write(nb, ROOT / "notebooks" / name)
         print("wrote", name)
