@@ -140,6 +140,9 @@ def test_shipped_model_acts_on_its_env(name):
     # A model trained with extra observation channels acts on an env that has them.
     channels = meta.get("observation_channels", [])
     assert list(LearnedAgent(model, name).env_options.get("observation_channels", [])) == channels
+    if meta.get("team_column"):  # a team model acts for each robot of a team env
+        _team_model_acts(model, meta, channels)
+        return
     env = SATGraphEnv(task=meta["task"], num_targets=3, max_steps=30, observation_channels=channels)
     obs, _ = env.reset(seed=99)
     for _ in range(30):
@@ -150,6 +153,22 @@ def test_shipped_model_acts_on_its_env(name):
     obs, _ = big.reset(seed=1)
     assert obs["action_mask"][int(model.policy.predict_graph(obs))] == 1
     assert np.isfinite(meta["timesteps"])
+
+
+def _team_model_acts(model, meta: dict, channels: list) -> None:
+    from sb3_satgraph.envs import SATGraphTeamEnv
+
+    assert meta["num_robots"] >= 2 and meta["env_id"] == "SATGraph-Team-v0"
+    for robots, grid in ((meta["num_robots"], 15), (3, 21)):
+        env = SATGraphTeamEnv(
+            num_robots=robots, grid_size=grid, num_targets=3, observation_channels=channels
+        )
+        observations, _ = env.reset(seed=99)
+        for _ in range(20):
+            actions = {a: int(model.policy.predict_graph(o)) for a, o in observations.items()}
+            for agent, action in actions.items():
+                assert observations[agent]["action_mask"][action] == 1
+            observations, *_ = env.step(actions)
 
 
 def test_extra_training_seeds_match_their_base_model():

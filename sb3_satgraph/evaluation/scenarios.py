@@ -15,11 +15,10 @@ BASELINE_AGENTS = ("random", "lawnmower", "greedy", "nbv1", "nbv3")
 OBSTACLES = ("empty", "cluttered")
 #: Team sizes of ``team-21`` (MODEL.md 11).
 TEAM_SIZES = (1, 2, 4)
-#: Learned team policies (``team_column=True``) that ``team-21`` evaluates. None ships
-#: yet: add the name of a shipped team model here (e.g. ``"hetero:sat-team"`` for
-#: ``models/hetero-sat-team.zip``); a listed model that does not ship is skipped with a
-#: note, like every default learned agent.
-TEAM_LEARNED_AGENTS: tuple[str, ...] = ()
+#: Learned team policies (``team_column=True``) that ``team-21`` evaluates: the shipped
+#: ``models/hetero-sat-team.zip`` (a listed model that does not ship is skipped with a
+#: note, like every default learned agent).
+TEAM_LEARNED_AGENTS: tuple[str, ...] = ("hetero:sat-team",)
 
 
 @dataclass(frozen=True)
@@ -183,9 +182,10 @@ SCENARIOS: dict[str, Scenario] = {
             env=dict(task="sat", grid_size=21, num_targets=20),
             sweep={"obstacles": OBSTACLES, "num_robots": TEAM_SIZES},
             plots=("robots", "discovered", "thresholds"),
-            # The baselines plan the team in robot order; independent play runs the
-            # single-robot model on every robot; then the learned team policies.
-            agents=(*BASELINE_AGENTS, "independent:hetero:sat", *TEAM_LEARNED_AGENTS),
+            # The baselines plan the team in robot order; the learned team policy comes
+            # first among the learned agents (the paired tables' reference), then
+            # independent play of the single-robot model on every robot.
+            agents=(*BASELINE_AGENTS, *TEAM_LEARNED_AGENTS, "independent:hetero:sat"),
         ),
         Scenario(
             name="demo",
