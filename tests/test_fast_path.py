@@ -22,7 +22,10 @@ GRIDS = {11: "cluttered", 15: "cluttered", 21: "empty"}
 
 
 def _observations(model_meta: dict, grid_size: int, obstacles: str, n: int = 12) -> dict:
-    """``n`` observations of a random walk, batched as the policy receives them."""
+    """``n`` observations of a random walk, batched as the policy receives them (for a
+    team model, of both robots of a two-robot team)."""
+    if model_meta.get("team_column"):
+        return _team_observations(model_meta, grid_size, obstacles, n)
     env = SATGraphEnv(
         task=model_meta["task"],
         grid_size=grid_size,
@@ -41,6 +44,31 @@ def _observations(model_meta: dict, grid_size: int, obstacles: str, n: int = 12)
             valid = np.flatnonzero(obs["action_mask"])
             obs, *_ = env.step(int(valid[rng.integers(len(valid))]))
     return {k: th.as_tensor(np.stack([r[k] for r in rows])) for k in rows[0]}
+
+
+def _team_observations(model_meta: dict, grid_size: int, obstacles: str, n: int) -> dict:
+    from sb3_satgraph.envs import SATGraphTeamEnv
+
+    env = SATGraphTeamEnv(
+        num_robots=2,
+        task=model_meta["task"],
+        grid_size=grid_size,
+        obstacles=obstacles,
+        num_targets=4,
+        observation_channels=model_meta.get("observation_channels", []),
+    )
+    rng = np.random.default_rng(grid_size)
+    observations, _ = env.reset(seed=grid_size)
+    rows = []
+    while len(rows) < n:
+        rows.extend(observations.values())
+        for _ in range(7):
+            actions = {
+                a: int(rng.choice(np.flatnonzero(o["action_mask"])))
+                for a, o in observations.items()
+            }
+            observations, *_ = env.step(actions)
+    return {k: th.as_tensor(np.stack([r[k] for r in rows[:n]])) for k in rows[0]}
 
 
 def _compare(a: tuple[th.Tensor, th.Tensor], b: tuple[th.Tensor, th.Tensor], mask: th.Tensor):
