@@ -75,7 +75,8 @@ env = SATGraphTeamEnv(num_robots=3, grid_size=15, num_targets=6, render_mode="rg
 observations, infos = env.reset(seed=0)
 rng = np.random.default_rng(0)
 for _ in range(20):
-    actions = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in observations.items()}
+    actions = {a: int(rng.choice(np.flatnonzero(o["action_mask"])))
+               for a, o in observations.items()}
     observations, rewards, terminations, truncations, infos = env.step(actions)
 print(infos["robot_0"]["robots"], rewards)
 plt.imshow(env.render()); plt.axis("off");"""),

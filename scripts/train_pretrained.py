@@ -18,13 +18,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from _shipping import git_commit, ship_model
 from stable_baselines3 import PPO
 
 from sb3_satgraph.pretrained import read_metadata, write_metadata
@@ -171,12 +170,8 @@ def main() -> None:
         (log_root / "ppo").glob(f"{env_id}_*/{env_id}.zip"), key=lambda p: p.stat().st_mtime
     )
     model = PPO.load(final, device="cpu")
-    out = ROOT / "sb3_satgraph" / "models"
-    out.mkdir(exist_ok=True)
-    # Atomic: an evaluation globbing models/ never loads a half-copied file.
-    shutil.copy(final, out / f".{name}.zip.tmp")
-    os.replace(out / f".{name}.zip.tmp", out / f"{name}.zip")
-    meta_path = out / f"{name}.json"
+    shipped = ship_model(final, name)
+    meta_path = shipped.with_suffix(".json")
     previous = read_metadata(meta_path) if meta_path.exists() else {}
     # A resumed run adds its time to the earlier part's; a model of another recipe is
     # being replaced, and its time does not count.
@@ -185,9 +180,7 @@ def main() -> None:
     )
     if imitation and not imitation_ran:
         earlier += imitation["wall_clock_s"]  # the cloning ran before this call
-    commit = subprocess.run(
-        ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.strip()
+    commit = git_commit()
     meta = {
         "name": name,
         "env_id": env_id,
@@ -209,7 +202,7 @@ def main() -> None:
     if imitation:
         meta["imitation"] = imitation
         meta["ppo_steps"] = int(model.num_timesteps)
-    write_metadata(out / f"{name}.zip", meta)
+    write_metadata(shipped, meta)
     print(json.dumps(meta, indent=2))
 
 

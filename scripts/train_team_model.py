@@ -16,12 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from _shipping import git_commit, ship_model
 from stable_baselines3 import PPO
 
 from sb3_satgraph.cli.imitate import zoo_entry
@@ -73,12 +73,7 @@ def main() -> None:
         subprocess.run(command, check=True, cwd=ROOT)
     final = max((log_root / "ppo").glob(f"{ENV_ID}_*/{ENV_ID}.zip"), key=os.path.getmtime)
     model = PPO.load(final, device="cpu")
-    out = ROOT / "sb3_satgraph" / "models"
-    shutil.copy(final, out / f".{name}.zip.tmp")
-    os.replace(out / f".{name}.zip.tmp", out / f"{name}.zip")
-    commit = subprocess.run(
-        ["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.strip()
+    shipped = ship_model(final, name)
     meta = {
         "name": name,
         "env_id": ENV_ID,
@@ -100,9 +95,9 @@ def main() -> None:
         "abstract_input": model.policy.features_extractor.network.abstract_input,
         "ppo_steps": int(model.num_timesteps),
         "wall_clock_s": round(time.time() - start, 1),
-        "git_commit": commit,
+        "git_commit": git_commit(),
     }
-    write_metadata(out / f"{name}.zip", meta)
+    write_metadata(shipped, meta)
     print(json.dumps(meta, indent=2))
 
 
