@@ -11,7 +11,10 @@ Recipe ``ppo`` (the thesis): PPO from scratch with ``zoo_configs/ppo.yml``. Reci
 Runs ``satgraph-train`` (rl-zoo3) with the package's zoo config, checkpoints every
 ``--save-freq`` steps into ``logs/pretrained/``, resumes from the newest checkpoint when
 run again, and finally writes ``sb3_satgraph/models/<gnn>-<task>.zip`` plus a ``.json``
-with the config, seed, steps, wall-clock and git commit that made it.
+with the config, seed, steps, wall-clock and git commit that made it. With the imitation
+recipe the shipped file is then the best of the cloned model and the PPO checkpoints on
+validation episodes (``scripts/select_checkpoint.py``; ``--select-episodes 0`` keeps the
+last checkpoint).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import time
 from pathlib import Path
 
 from _shipping import git_commit, ship_model
+from select_checkpoint import select_and_ship
 from stable_baselines3 import PPO
 
 from sb3_satgraph.pretrained import read_metadata, write_metadata
@@ -52,15 +56,22 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5, help="imitation rounds")
     parser.add_argument("--steps-per-round", type=int, default=8000, help="imitation states")
     parser.add_argument("--imitation-epochs", type=int, default=4, help="passes per round")
+    parser.add_argument(
+        "--select-episodes",
+        type=int,
+        default=60,
+        help="imitation recipe: validation episodes that choose the shipped checkpoint "
+        "(scripts/select_checkpoint.py); 0 ships the last one",
+    )
     args = parser.parse_args()
 
     env_id = ENV_OF_TASK[args.task]
     name = f"{args.gnn}-{args.task}" + (f"-{args.variant}" if args.variant else "")
     shipped = ROOT / "sb3_satgraph" / "models" / f"{name}.json"
     shipped_meta = read_metadata(shipped) if shipped.exists() else {}
-    if (
-        shipped_meta.get("recipe", "ppo") == args.recipe
-        and shipped_meta.get("timesteps", 0) >= args.steps
+    trained = shipped_meta.get("selection", {}).get("ppo_steps_trained", 0)
+    if shipped_meta.get("recipe", "ppo") == args.recipe and (
+        max(shipped_meta.get("timesteps", 0), trained) >= args.steps
     ):
         print(f"{name}: shipped with >= {args.steps} steps, nothing to do")
         return
@@ -203,6 +214,9 @@ def main() -> None:
         meta["imitation"] = imitation
         meta["ppo_steps"] = int(model.num_timesteps)
     write_metadata(shipped, meta)
+    if args.recipe == "imitation" and args.select_episodes > 0:
+        select_and_ship(name, episodes=args.select_episodes)
+        meta = read_metadata(shipped)
     print(json.dumps(meta, indent=2))
 
 
