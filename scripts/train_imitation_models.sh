@@ -11,10 +11,14 @@ VARIANT=$([ "$SEED" = 1 ] && echo "" || echo "seed$SEED")
 SUFFIX=$([ "$SEED" = 1 ] && echo "" || echo "-seed$SEED")
 PY=.venv/bin/python
 T="$PY scripts/train_pretrained.py --recipe imitation --expert greedy --seed $SEED"
-$T --task sat    --rounds 5 --steps-per-round 8000 --steps 160000 ${VARIANT:+--variant $VARIANT}
+# sat ships its last checkpoint (it was trained before the validation selection existed),
+# with target_xi clipped at its cloning data's largest value (scripts/bound_target_xi.py);
+# track and search ship their validation-best checkpoint (scripts/select_checkpoint.py).
+$T --task sat    --rounds 5 --steps-per-round 8000 --steps 160000 ${VARIANT:+--variant $VARIANT} \
+    --select-episodes 0 --bound-target-xi
 $T --task track  --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 80000 ${VARIANT:+--variant $VARIANT}
 $T --task search --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 80000 ${VARIANT:+--variant $VARIANT}
 # The tracking-weighted policy of the trade-off experiment (thesis Table 5.2): the teacher
 # is greedy planning with the same reward weights.
 $T --task sat --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 80000 \
-    --w-search 0.5 --w-track 3.0 --variant "track3$SUFFIX"
+    --w-search 0.5 --w-track 3.0 --variant "track3$SUFFIX" --select-episodes 0

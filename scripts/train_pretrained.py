@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 from _shipping import git_commit, ship_model
+from bound_target_xi import bound_target_xi
 from select_checkpoint import select_and_ship
 from stable_baselines3 import PPO
 
@@ -62,6 +63,12 @@ def main() -> None:
         default=60,
         help="imitation recipe: validation episodes that choose the shipped checkpoint "
         "(scripts/select_checkpoint.py); 0 ships the last one",
+    )
+    parser.add_argument(
+        "--bound-target-xi",
+        action="store_true",
+        help="imitation recipe: clip target_xi at the cloning data's largest value "
+        "(scripts/bound_target_xi.py)",
     )
     args = parser.parse_args()
 
@@ -216,7 +223,9 @@ def main() -> None:
     write_metadata(shipped, meta)
     if args.recipe == "imitation" and args.select_episodes > 0:
         select_and_ship(name, episodes=args.select_episodes)
-        meta = read_metadata(shipped)
+    if args.recipe == "imitation" and args.bound_target_xi:
+        bound_target_xi(name)
+    meta = read_metadata(shipped)
     print(json.dumps(meta, indent=2))
 
 

@@ -13,6 +13,7 @@ from torch_geometric.nn.conv.gcn_conv import gcn_norm
 
 from sb3_satgraph import SATGraphEnv
 from sb3_satgraph.envs import RepadObservation, repad_observation
+from sb3_satgraph.envs.observation import TARGET_XI
 from sb3_satgraph.policies import (
     GNN_TYPES,
     MaskableSATGraphPolicy,
@@ -269,3 +270,42 @@ def test_bad_policy_options_raise():
         PPO(SATGraphPolicy, env, policy_kwargs=dict(net_arch=[64]))
     with pytest.raises(ValueError, match="observation_space"):
         PPO(SATGraphPolicy, gym.make("CartPole-v1"))
+
+
+def test_max_target_xi_clips_what_the_network_sees(tmp_path):
+    env = SATGraphEnv(grid_size=7, num_targets=3, max_steps=40)
+    clipped = PPO(SATGraphPolicy, env, seed=0, device="cpu", policy_kwargs=dict(max_target_xi=2.0))
+    plain = PPO(SATGraphPolicy, env, seed=0, device="cpu")
+    plain.policy.load_state_dict(clipped.policy.state_dict())
+    _, observations = _observations(8, seed=2, grid_size=7, num_targets=3, max_steps=40)
+    batch = _batch(observations)
+    batch["x"][:, :5, TARGET_XI] = th.tensor([0.5, 2.0, 7.0, 40.0, 900.0])
+    original = batch["x"].clone()
+    by_hand = {**batch, "x": batch["x"].clone()}
+    by_hand["x"][..., TARGET_XI].clamp_(max=2.0)
+    with th.no_grad():
+        got = clipped.policy.features_extractor(batch)
+        expected = plain.policy.features_extractor(by_hand)
+        unclipped = plain.policy.features_extractor(batch)
+    assert th.equal(batch["x"], original)  # the caller's observation is left alone
+    assert th.allclose(got, expected, atol=1e-6)
+    assert not th.allclose(got, unclipped, atol=1e-4)
+    # The bound is part of the saved model.
+    clipped.save(tmp_path / "m.zip")
+    assert PPO.load(tmp_path / "m.zip").policy.features_extractor.max_target_xi == 2.0
+
+
+@pytest.mark.parametrize("bound", [0.0, -1.0, float("inf"), float("nan"), "10", True])
+def test_bad_max_target_xi_raises(bound):
+    with pytest.raises(ValueError, match="max_target_xi"):
+        PPO(SATGraphPolicy, SATGraphEnv(grid_size=7), policy_kwargs=dict(max_target_xi=bound))
+
+
+def test_shipped_bounds_are_recorded_with_the_models():
+    from sb3_satgraph.pretrained import MODELS_DIR, load_model, read_metadata
+
+    for path in sorted(MODELS_DIR.glob("*.zip")):
+        meta = read_metadata(path.with_suffix(".json"))
+        bound = load_model(path, device="cpu").policy.features_extractor.max_target_xi
+        recorded = meta.get("max_target_xi", {}).get("bound")
+        assert bound == recorded, path.name

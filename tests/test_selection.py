@@ -42,7 +42,9 @@ def test_a_run_without_candidates_is_refused(tmp_path):
 
 def test_the_best_score_wins_and_a_tie_goes_to_fewer_steps(tmp_path):
     candidates = [Candidate(tmp_path / f"{s}.zip", s) for s in (0, 16000, 32000, 48000)]
-    assert best_candidate(candidates, {0: 0.5, 16000: 0.7, 32000: 0.6, 48000: 0.7}).ppo_steps == 16000
+    assert (
+        best_candidate(candidates, {0: 0.5, 16000: 0.7, 32000: 0.6, 48000: 0.7}).ppo_steps == 16000
+    )
     assert best_candidate(candidates, {0: 0.9, 16000: 0.7, 32000: 0.6, 48000: 0.8}).ppo_steps == 0
     with pytest.raises(ValueError, match="48000"):
         best_candidate(candidates, {0: 0.5, 16000: 0.7, 32000: 0.6})

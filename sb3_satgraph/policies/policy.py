@@ -22,7 +22,12 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from sb3_satgraph.envs.observation import OBSERVATION_KEYS, feature_columns, parse_channels
+from sb3_satgraph.envs.observation import (
+    OBSERVATION_KEYS,
+    TARGET_XI,
+    feature_columns,
+    parse_channels,
+)
 from sb3_satgraph.policies.decode import GraphCache, decode_observation
 from sb3_satgraph.policies.networks import SATGraphNetwork
 from sb3_satgraph.world.graph import Action
@@ -58,8 +63,16 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         abstract_input: str = "constant",
         observation_channels: Any = (),
         team_column: bool = False,
+        max_target_xi: float | None = None,
     ) -> None:
         super().__init__(observation_space, features_dim=NUM_ACTIONS + hidden_dim)
+        if max_target_xi is not None:
+            if isinstance(max_target_xi, bool) or not isinstance(max_target_xi, (int, float)):
+                raise ValueError(f"max_target_xi must be a number or None, got {max_target_xi!r}")
+            if not (np.isfinite(max_target_xi) and max_target_xi > 0):
+                raise ValueError(f"max_target_xi must be finite and > 0, got {max_target_xi!r}")
+            max_target_xi = float(max_target_xi)
+        self.max_target_xi = max_target_xi
         self.observation_channels = parse_channels(observation_channels)
         if not isinstance(team_column, (bool, np.bool_)):
             raise ValueError(f"team_column must be True or False, got {team_column!r}")
@@ -80,6 +93,10 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         self.graph_cache = GraphCache()
 
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
+        if self.max_target_xi is not None:
+            x = observations["x"].clone()  # the caller's tensors stay as they are
+            x[..., TARGET_XI].clamp_(max=self.max_target_xi)
+            observations = {**observations, "x": x}
         cache = None if self.training else self.graph_cache
         logits, critic = self.network(decode_observation(observations, cache))
         return th.cat([logits, critic], dim=1)
@@ -129,7 +146,7 @@ class _GraphPolicyMixin:
     ) -> dict[str, Any]:
         extra = {
             key: kwargs.pop(key)
-            for key in ("abstract_input", "observation_channels", "team_column")
+            for key in ("abstract_input", "observation_channels", "team_column", "max_target_xi")
             if key in kwargs
         }
         _check_spaces(observation_space, action_space)
@@ -212,8 +229,8 @@ class SATGraphPolicy(_GraphPolicyMixin, ActorCriticPolicy):
         Attention heads of the GATv2Conv layers.
     **kwargs
         ``abstract_input`` (``"constant"``, the thesis, or ``"pooled"``) and
-        ``observation_channels`` (the env's extra channels) and ``team_column`` (true for
-        a team env's observations) go to :class:`SATGraphExtractor`; other
+        ``observation_channels`` (the env's extra channels), ``team_column`` (true for
+        a team env's observations) and ``max_target_xi`` go to :class:`SATGraphExtractor`; other
         ``ActorCriticPolicy`` options (``ortho_init``, ``optimizer_class``, ...) to SB3;
         ``net_arch`` is not used.
     """
