@@ -48,6 +48,8 @@ THESIS = {
     "sat-21": "Figs. 5.17, 5.18, Table 5.1 (J-bar, empty / cluttered): NBV m_p=1 0.435 / 0.445, "
     "NBV m_p=3 0.453 / 0.449, GCN 0.447 / 0.431, static attention 0.440 / 0.430, "
     "ours 0.416 / 0.443; ours discovers fastest.",
+    "team-21": "Not a thesis experiment: its section 6.2 proposes deploying several robots "
+    "(here a team of 1, 2 or 4 sharing one field of view, MODEL.md 11).",
     "tradeoff": "Figs. 5.19, 5.20, Table 5.2 (J-bar, empty / cluttered): NBV m_p=3 0.504 / 0.517, "
     "NBV search prioritised 0.425 / 0.445, ours (w=1,1) 0.495 / 0.503, ours "
     "(w_search=0.5, w_track=3) 0.546 / 0.585.",

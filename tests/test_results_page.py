@@ -1,5 +1,5 @@
 """The shipped results page: complete, at each scenario's episode count (50; 100 for the
-held-out set-ups), and rebuilt from disk."""
+held-out set-ups, 20 for team-21), and rebuilt from disk."""
 
 from __future__ import annotations
 
@@ -23,7 +23,8 @@ def test_saved_results_have_all_episodes_and_every_seed(scenario):
     out, figures = make_results.saved_run(scenario)
     run = json.loads((out / "run.json").read_text())
     episodes = get_scenario(scenario).episodes
-    assert run["episodes"] == episodes >= 50
+    # The scenario's own count (a run with SATGRAPH_EPISODES or --episodes differs from it).
+    assert run["episodes"] == episodes >= 20
     summary = pd.read_csv(out / "summary.csv")
     learned = summary[summary.agent.str.contains(":")]
     assert len(learned) and (learned.seeds >= 2).all()

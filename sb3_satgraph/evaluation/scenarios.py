@@ -186,6 +186,9 @@ SCENARIOS: dict[str, Scenario] = {
             # first among the learned agents (the paired tables' reference), then
             # independent play of the single-robot model on every robot.
             agents=(*BASELINE_AGENTS, *TEAM_LEARNED_AGENTS, "independent:hetero:sat"),
+            # 20, not 50: NBV m_p=3 planning 4 robots on 21x21 with 20 targets for 2000
+            # steps makes 50 episodes per point cost about 3 core-hours on a laptop.
+            episodes=20,
         ),
         Scenario(
             name="demo",
