@@ -102,3 +102,43 @@ class SymmetricGCNConv(GCNConv):
 
     def message_and_aggregate(self, adj_t: th.Tensor, x: th.Tensor) -> th.Tensor:
         return symmetric_spmm(adj_t, x)
+
+
+def csr_row_sums(adjacency: th.Tensor) -> th.Tensor:
+    """Sum of each row of a CSR matrix (for a symmetric one, also of each column)."""
+    crow, values = adjacency.crow_indices(), adjacency.values()
+    return th.segment_reduce(values, "sum", offsets=crow)
+
+
+def csr_rows_matmul(adjacency: th.Tensor, rows: th.Tensor, dense: th.Tensor) -> th.Tensor:
+    """``(adjacency @ dense)[rows]`` without forming the other rows of the product.
+
+    Only the nonzeros of the requested rows are read: for a few rows of a large matrix this
+    is a small gather and ``index_add`` instead of a full sparse product (and its
+    backward). Differentiable with respect to ``dense``.
+
+    Parameters
+    ----------
+    adjacency : torch.Tensor
+        ``(N, N)`` CSR matrix.
+    rows : torch.Tensor
+        Row indices, any shape; the result has shape ``(*rows.shape, dense.shape[1])``.
+    dense : torch.Tensor
+        ``(N, d)``.
+    """
+    crow, cols, values = adjacency.crow_indices(), adjacency.col_indices(), adjacency.values()
+    flat = rows.reshape(-1)
+    start = th.index_select(crow, 0, flat)
+    count = th.index_select(crow, 0, flat + 1) - start
+    total = int(count.sum())
+    owner = th.repeat_interleave(th.arange(len(flat), device=flat.device), count, output_size=total)
+    # Position of each entry within its row, added to the row's first nonzero.
+    first = th.cumsum(count, 0) - count
+    entries = th.index_select(start, 0, owner) + (
+        th.arange(total, device=flat.device) - th.index_select(first, 0, owner)
+    )
+    weighted = th.index_select(dense, 0, th.index_select(cols, 0, entries)) * th.index_select(
+        values, 0, entries
+    ).unsqueeze(1)
+    out = dense.new_zeros(len(flat), dense.shape[1]).index_add_(0, owner, weighted)
+    return out.view(*rows.shape, dense.shape[1])
