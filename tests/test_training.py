@@ -171,6 +171,10 @@ def _team_model_acts(model, meta: dict, channels: list) -> None:
             observations, *_ = env.step(actions)
 
 
+def _trained_steps(meta):
+    return meta.get("selection", {}).get("ppo_steps_trained", meta["timesteps"])
+
+
 def test_extra_training_seeds_match_their_base_model():
     # A `-seed<k>` model is another training seed of its base: same budget, config and
     # reward weights, another seed. Otherwise the std across seeds would mix set-ups.
@@ -181,7 +185,10 @@ def test_extra_training_seeds_match_their_base_model():
         base, _, seed = name.rpartition("-seed")
         meta, ref = models[name], models[base]
         assert meta["seed"] == int(seed) != ref["seed"]
-        for key in ("env_id", "timesteps", "overrides", "config"):
+        for key in ("env_id", "overrides", "config"):
             assert meta[key] == ref[key], (name, key)
+        # The budget: the steps trained, whichever checkpoint the validation then chose.
+        assert _trained_steps(meta) == _trained_steps(ref), name
+        assert ("selection" in meta) == ("selection" in ref), name  # the same recipe
         for key in ("w_search", "w_track"):
             assert meta.get(key, 1.0) == ref.get(key, 1.0), (name, key)
