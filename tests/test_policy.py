@@ -309,21 +309,3 @@ def test_shipped_bounds_are_recorded_with_the_models():
         bound = load_model(path, device="cpu").policy.features_extractor.max_target_xi
         recorded = meta.get("max_target_xi", {}).get("bound")
         assert bound == recorded, path.name
-
-
-def test_csr_row_products_equal_the_dense_ones():
-    from sb3_satgraph.policies.sparse import csr_row_sums, csr_rows_matmul
-
-    _, observations = _observations(6, grid_size=7, num_targets=2)
-    data = decode_observation(_batch(observations))
-    adjacency = data[PLACE_TO_PLACE].adjacency
-    dense = adjacency.to_dense()
-    x = th.randn(dense.shape[0], 5, dtype=th.float32, requires_grad=True)
-    rows = th.tensor([[0, 3, 3, 7], [dense.shape[0] - 1, 1, 0, 2]])
-    got = csr_rows_matmul(adjacency, rows, x)
-    assert got.shape == (2, 4, 5)
-    assert th.allclose(got, (dense @ x)[rows], atol=1e-6)
-    (grad,) = th.autograd.grad(got.sum(), x)
-    (expected,) = th.autograd.grad((dense @ x)[rows].sum(), x)
-    assert th.allclose(grad, expected, atol=1e-6)
-    assert th.allclose(csr_row_sums(adjacency), dense.sum(dim=1), atol=1e-6)

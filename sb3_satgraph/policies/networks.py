@@ -44,13 +44,7 @@ from sb3_satgraph.policies.decode import (
     PLACE_TO_ABSTRACT,
     PLACE_TO_PLACE,
 )
-from sb3_satgraph.policies.sparse import (
-    SymmetricGCNConv,
-    csr_row_sums,
-    csr_rows_matmul,
-    gcn_adjacency,
-    symmetric_spmm,
-)
+from sb3_satgraph.policies.sparse import SymmetricGCNConv, gcn_adjacency, symmetric_spmm
 
 GNN_TYPES = ("hetero", "gcn", "static_attention")
 #: What the abstract node starts from: ``"constant"`` is the observation's row
@@ -213,15 +207,7 @@ class HeteroGraphEncoder(nn.Module):
         neighbor_rows = _gather_rows(place, neighbors)
         for depth, layer in enumerate(self.layers):
             gcn = layer.convs[PLACE_TO_PLACE]
-            # Layer 3 is read only at the neighbours and as each sample's mean. With
-            # gradients, A h is formed only there (A's rows at the neighbours; A being
-            # symmetric and block-diagonal, sum_i (A h)_i = sum_j (row sum of A)_j h_j),
-            # which skips a place-sized sparse product forwards and backwards: 7.2 against
-            # 8.1 ms at minibatch 128. Without gradients one product is cheaper (1.4
-            # against 1.9 ms at 128, 60 against 118 us for one observation).
-            readout = depth == NUM_LAYERS - 1 and th.is_grad_enabled() and place.requires_grad
-            if not readout:
-                spread = _gcn_spread(adjacency, place)
+            spread = _gcn_spread(adjacency, place)
             if depth < NUM_LAYERS - 1:
                 if NEIGHBOR_TO_ABSTRACT in layer.convs:
                     gat = layer.convs[NEIGHBOR_TO_ABSTRACT]
@@ -235,15 +221,8 @@ class HeteroGraphEncoder(nn.Module):
                 place = _gcn_linear(gcn, spread).relu_()  # in place: addmm keeps no output
             else:
                 abstract = _global_attention(layer.convs[PLACE_TO_ABSTRACT], place, batch, abstract)
-                if readout:
-                    neighbor_spread = csr_rows_matmul(adjacency, neighbors, place)
-                    weighted = place * csr_row_sums(adjacency).unsqueeze(1)
-                    pooled_spread = _mean_per_sample(weighted, batch, num_graphs)
-                else:
-                    neighbor_spread = _gather_rows(spread, neighbors)
-                    pooled_spread = _mean_per_sample(spread, batch, num_graphs)
-                neighbor_rows = _gcn_linear(gcn, neighbor_spread)
-                pooled = _gcn_linear(gcn, pooled_spread)
+                neighbor_rows = _gcn_linear(gcn, _gather_rows(spread, neighbors))
+                pooled = _gcn_linear(gcn, _mean_per_sample(spread, batch, num_graphs))
         return neighbor_rows, pooled, abstract
 
     def reference(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
