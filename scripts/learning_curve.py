@@ -27,9 +27,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from sb3_satgraph.evaluation import evaluate  # noqa: E402
+from sb3_satgraph.training.selection import VALIDATION_METRIC, VALIDATION_SEED  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-METRIC = {"sat": "jbar", "track": "jbar", "search": "entropy_decrease"}
+METRIC = VALIDATION_METRIC  # the score checkpoint selection uses
 
 
 def checkpoints(folder: Path) -> list[tuple[Path, float]]:
@@ -57,7 +58,7 @@ def main() -> None:
         help="a finished model with a known training wall-clock (e.g. from its .json)",
     )
     parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=424242)
+    parser.add_argument("--seed", type=int, default=VALIDATION_SEED)
     parser.add_argument("--planners", default="greedy,nbv3")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default=str(ROOT / "results" / "learning-curve"))
