@@ -13,6 +13,7 @@ import torch as th
 from torch_geometric.data import HeteroData
 
 from sb3_satgraph.envs.observation import IS_ABSTRACT
+from sb3_satgraph.policies.pooling import PlaceSegments
 from sb3_satgraph.policies.sparse import gcn_adjacency
 
 PLACE = "place"
@@ -92,6 +93,7 @@ def _graph_parts(obs: dict[str, th.Tensor], abstract_mask: th.Tensor) -> dict[st
         "place_batch": place_batch,
         "place_to_abstract": th.stack([th.arange(num_places, device=device), place_batch]),
         "adjacency": gcn_adjacency(place_edges, num_places),
+        "segments": PlaceSegments(place_batch, batch_size),
     }
 
 
@@ -163,4 +165,5 @@ def decode_observation(obs: dict[str, th.Tensor], cache: GraphCache | None = Non
     data.neighbor_mask = has_neighbor
     data.action_mask = obs["action_mask"] > 0.5
     data.num_graphs = batch_size
+    data.place_segments = parts["segments"]
     return data

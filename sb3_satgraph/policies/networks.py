@@ -19,7 +19,10 @@ Each encoder has two paths that compute the same function from the same paramete
     over the places are read, so ``W`` multiplies ``4 + 1`` rows per sample instead of
     every place (``mean(A h) W^T + b = mean((A h) W^T + b)``);
   - the neighbours' attention (at most 4 keys per sample) runs on dense ``(B, 4)``
-    tensors, transforming only the neighbours, instead of a scatter softmax.
+    tensors, transforming only the neighbours, instead of a scatter softmax;
+  - layer 3's attention from every place (one head) is one autograd function with a
+    hand-written backward, and sums over a sample's places are CSR products
+    (:mod:`~sb3_satgraph.policies.pooling`).
 
 ``tests/test_fast_path.py`` checks that both paths agree to 1e-5 on shipped models.
 """
@@ -44,6 +47,7 @@ from sb3_satgraph.policies.decode import (
     PLACE_TO_ABSTRACT,
     PLACE_TO_PLACE,
 )
+from sb3_satgraph.policies.pooling import PlaceSegments, place_attention_pool
 from sb3_satgraph.policies.sparse import SymmetricGCNConv, gcn_adjacency, symmetric_spmm
 
 GNN_TYPES = ("hetero", "gcn", "static_attention")
@@ -138,6 +142,14 @@ def _gather_rows(table: th.Tensor, index: th.Tensor) -> th.Tensor:
     return th.index_select(table, 0, index.reshape(-1)).view(*index.shape, *table.shape[1:])
 
 
+def place_segments(data: HeteroData) -> PlaceSegments:
+    """The decoder's :class:`PlaceSegments` of ``data`` (built here for other graphs)."""
+    segments = getattr(data, "place_segments", None)
+    if segments is None:
+        segments = PlaceSegments(data[PLACE].batch, data.num_graphs)
+    return segments
+
+
 def _mean_per_sample(rows: th.Tensor, batch: th.Tensor, num_graphs: int) -> th.Tensor:
     sums = rows.new_zeros(num_graphs, *rows.shape[1:]).index_add_(0, batch, rows)
     counts = th.bincount(batch, minlength=num_graphs).clamp(min=1).to(rows.dtype)
@@ -220,9 +232,16 @@ class HeteroGraphEncoder(nn.Module):
                     neighbor_rows = None  # layer 3 attends to every place, not the neighbours
                 place = _gcn_linear(gcn, spread).relu_()  # in place: addmm keeps no output
             else:
-                abstract = _global_attention(layer.convs[PLACE_TO_ABSTRACT], place, batch, abstract)
+                gat = layer.convs[PLACE_TO_ABSTRACT]
+                if gat.heads == 1:
+                    segments = place_segments(data)
+                    messages = place_attention_pool(gat, place, abstract, segments)
+                    abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
+                    pooled = _gcn_linear(gcn, segments.mean(spread))
+                else:
+                    abstract = _global_attention(gat, place, batch, abstract)
+                    pooled = _gcn_linear(gcn, _mean_per_sample(spread, batch, num_graphs))
                 neighbor_rows = _gcn_linear(gcn, _gather_rows(spread, neighbors))
-                pooled = _gcn_linear(gcn, _mean_per_sample(spread, batch, num_graphs))
         return neighbor_rows, pooled, abstract
 
     def reference(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
