@@ -11,7 +11,12 @@ import torch as th
 import torch.nn.functional as F
 from torch_geometric.nn import GATv2Conv
 
-from sb3_satgraph.policies.pooling import PlaceAttentionPool, PlaceSegments, place_attention_pool
+from sb3_satgraph.policies.pooling import (
+    GCNReadout,
+    PlaceAttentionPool,
+    PlaceSegments,
+    place_attention_pool,
+)
 
 
 def _problem(counts, dim=5, seed=0):
@@ -93,3 +98,38 @@ def test_segment_mean_and_its_gradient():
 def test_unsorted_batch_is_refused():
     with pytest.raises(ValueError, match="batch must be sorted"):
         PlaceSegments(th.tensor([0, 1, 0]), 2)
+
+
+def _block_adjacency(counts, seed=0):
+    """A symmetric GCN operator of random graphs, one block per sample, as decoded."""
+    from sb3_satgraph.policies.sparse import gcn_adjacency
+
+    gen = th.Generator().manual_seed(seed)
+    edges, offset = [], 0
+    for n in counts:
+        pairs = th.combinations(th.arange(n), 2)
+        pairs = pairs[th.rand(len(pairs), generator=gen) < 0.5] + offset
+        edges.append(th.cat([pairs, pairs.flip(1)]))
+        offset += n
+    edge_index = th.cat(edges).t()
+    edge_index = edge_index[:, th.argsort(edge_index[0], stable=True)]
+    return gcn_adjacency(edge_index, offset)
+
+
+def test_gcn_readout_matches_the_full_product():
+    counts = [4, 1, 5]
+    batch = th.repeat_interleave(th.arange(3), th.tensor(counts))
+    adjacency = _block_adjacency(counts)
+    dense = adjacency.to_dense().double()
+    h = th.randn(10, 3, dtype=th.float64, requires_grad=True)
+    rows = th.tensor([0, 3, 4, 9, 6, 6])  # repeated rows, as padded neighbours are
+    segments = PlaceSegments(batch, 3)
+    got_rows, got_mean = GCNReadout.apply(h, adjacency, rows, segments)
+    spread = dense @ h
+    want_mean = th.stack([spread[batch == b].mean(0) for b in range(3)])
+    th.testing.assert_close(got_rows, spread[rows], rtol=1e-6, atol=1e-7)
+    th.testing.assert_close(got_mean, want_mean, rtol=1e-6, atol=1e-7)
+    upstream = th.randn_like(got_rows), th.randn_like(got_mean)
+    (got,) = th.autograd.grad((got_rows, got_mean), h, upstream)
+    (want,) = th.autograd.grad((spread[rows], want_mean), h, upstream)
+    th.testing.assert_close(got, want, rtol=1e-6, atol=1e-7)

@@ -79,11 +79,14 @@ def _graph_parts(obs: dict[str, th.Tensor], abstract_mask: th.Tensor) -> dict[st
     place_of_slot[place_slots] = th.arange(num_places, device=device)
     offsets = th.arange(0, batch_size * max_nodes, max_nodes, device=device)
 
-    edges = _as_index(obs["edge_index"]) + offsets.view(-1, 1, 1)  # (B, 2, E)
     kept = (obs["edge_mask"] > 0.5).view(-1).nonzero().squeeze(1)
-    edges = th.index_select(edges.transpose(0, 1).reshape(2, -1), 1, kept)
-    # index_select rather than [...] indexing throughout: several times faster on CPU.
-    place_edges = th.index_select(place_of_slot, 0, edges.reshape(-1)).view(2, -1)
+    # index_select rather than [...] indexing throughout, and along dim 0 of 1-D tensors:
+    # several times faster on CPU than a gather along the columns of a (2, E) tensor.
+    ends = []
+    for end in (0, 1):
+        slots = _as_index(obs["edge_index"][:, end]) + offsets.view(-1, 1)  # (B, E)
+        ends.append(th.index_select(place_of_slot, 0, th.index_select(slots.view(-1), 0, kept)))
+    place_edges = th.stack(ends)
     place_batch = th.div(place_slots, max_nodes, rounding_mode="floor")
     return {
         "place_slots": place_slots,

@@ -17,7 +17,9 @@ Each encoder has two paths that compute the same function from the same paramete
     rides in the matrix product;
   - the last GCN layer is linear and only its rows at the robot's neighbours and its mean
     over the places are read, so ``W`` multiplies ``4 + 1`` rows per sample instead of
-    every place (``mean(A h) W^T + b = mean((A h) W^T + b)``);
+    every place (``mean(A h) W^T + b = mean((A h) W^T + b)``), and those ``A h`` rows and
+    that mean are formed from ``h`` directly, without ``A h`` at every place
+    (:class:`~sb3_satgraph.policies.pooling.GCNReadout`);
   - the neighbours' attention (at most 4 keys per sample) runs on dense ``(B, 4)``
     tensors, transforming only the neighbours, instead of a scatter softmax;
   - layer 3's attention from every place (one head) is one autograd function with a
@@ -47,7 +49,7 @@ from sb3_satgraph.policies.decode import (
     PLACE_TO_ABSTRACT,
     PLACE_TO_PLACE,
 )
-from sb3_satgraph.policies.pooling import PlaceSegments, place_attention_pool
+from sb3_satgraph.policies.pooling import GCNReadout, PlaceSegments, place_attention_pool
 from sb3_satgraph.policies.sparse import SymmetricGCNConv, gcn_adjacency, symmetric_spmm
 
 GNN_TYPES = ("hetero", "gcn", "static_attention")
@@ -209,7 +211,7 @@ class HeteroGraphEncoder(nn.Module):
     def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """Inputs of the heads: neighbours (B, 4, h), place mean (B, h), abstract (B, h)."""
         adjacency = data[PLACE_TO_PLACE].adjacency
-        batch, num_graphs = data[PLACE].batch, data.num_graphs
+        batch = data[PLACE].batch
         neighbors, neighbor_mask = data.neighbor_index, data.neighbor_mask
         place, abstract = data[PLACE].x, data[ABSTRACT].x
         # The neighbours' rows of the current place embeddings, the attention's keys. After
@@ -217,31 +219,29 @@ class HeteroGraphEncoder(nn.Module):
         # gathered from its output: the gather's backward would scatter into a zero
         # place-sized gradient.
         neighbor_rows = _gather_rows(place, neighbors)
-        for depth, layer in enumerate(self.layers):
+        for layer in self.layers[:-1]:
             gcn = layer.convs[PLACE_TO_PLACE]
             spread = _gcn_spread(adjacency, place)
-            if depth < NUM_LAYERS - 1:
-                if NEIGHBOR_TO_ABSTRACT in layer.convs:
-                    gat = layer.convs[NEIGHBOR_TO_ABSTRACT]
-                    abstract = th.relu(
-                        _neighbour_attention(gat, neighbor_rows, neighbor_mask, abstract)
-                    )
-                if depth == 0:
-                    neighbor_rows = th.relu(_gcn_linear(gcn, _gather_rows(spread, neighbors)))
-                else:
-                    neighbor_rows = None  # layer 3 attends to every place, not the neighbours
-                place = _gcn_linear(gcn, spread).relu_()  # in place: addmm keeps no output
-            else:
-                gat = layer.convs[PLACE_TO_ABSTRACT]
-                if gat.heads == 1:
-                    segments = place_segments(data)
-                    messages = place_attention_pool(gat, place, abstract, segments)
-                    abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
-                    pooled = _gcn_linear(gcn, segments.mean(spread))
-                else:
-                    abstract = _global_attention(gat, place, batch, abstract)
-                    pooled = _gcn_linear(gcn, _mean_per_sample(spread, batch, num_graphs))
-                neighbor_rows = _gcn_linear(gcn, _gather_rows(spread, neighbors))
+            if NEIGHBOR_TO_ABSTRACT in layer.convs:
+                gat = layer.convs[NEIGHBOR_TO_ABSTRACT]
+                attended = _neighbour_attention(gat, neighbor_rows, neighbor_mask, abstract)
+                abstract = th.relu(attended)
+            if layer is self.layers[0]:
+                neighbor_rows = th.relu(_gcn_linear(gcn, _gather_rows(spread, neighbors)))
+            place = _gcn_linear(gcn, spread).relu_()  # in place: addmm keeps no output
+        # Layer 3: the abstract node attends to every place; of the GCN only the
+        # neighbours' rows and the mean are read, computed from `place` directly.
+        last = self.layers[-1]
+        gat, gcn = last.convs[PLACE_TO_ABSTRACT], last.convs[PLACE_TO_PLACE]
+        segments = place_segments(data)
+        if gat.heads == 1:
+            messages = place_attention_pool(gat, place, abstract, segments)
+            abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
+        else:
+            abstract = _global_attention(gat, place, batch, abstract)
+        rows, mean = GCNReadout.apply(place, adjacency, neighbors.reshape(-1), segments)
+        neighbor_rows = _gcn_linear(gcn, rows).view(*neighbors.shape, -1)
+        pooled = _gcn_linear(gcn, mean)
         return neighbor_rows, pooled, abstract
 
     def reference(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:

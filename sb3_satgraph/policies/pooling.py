@@ -1,5 +1,7 @@
-"""Layer 3's ``place -> abstract`` GATv2 attention as one autograd function.
+"""Layer 3's readouts as autograd functions: the attention into the abstract node, and
+the last GCN layer's rows at the robot's neighbours and its mean over the places.
 
+**Attention.**
 In layer 3 every place node of a sample attends into its abstract node. Written with
 PyTorch's autograd, that is about twelve passes over place-sized ``(N, 64)`` tensors forward
 and twenty backward: gathers of the query rows, a ``(N, 64)`` product of the weights with
@@ -18,7 +20,15 @@ share of an SGD update after the matrix products (``benchmarks/profile_policy.py
   ``p_j . g_b`` is a sampled matrix product (only the ``N`` entries that exist).
 
 Only one attention head is fused; :func:`place_attention_pool` is called for that case.
-``tests/test_pooling.py`` checks the function and its gradients against PyTorch's
+
+**GCN readout.** Only ``A h`` at the robot's 4 neighbours and its mean over each sample's
+places are read from layer 3's GCN. Both are linear in ``h`` with known coefficients: the
+neighbours' rows of ``A`` (at most 5 entries each) and, since ``A`` is symmetric,
+``mean_i (A h)_i = sum_j (rowsum(A)_j / n) h_j``. :class:`GCNReadout` computes them from
+``h`` directly, forward and backward, instead of forming ``A h`` at every place and
+scattering its gradient back through a second sparse product.
+
+``tests/test_pooling.py`` checks both functions and their gradients against PyTorch's
 autograd in double precision.
 """
 
@@ -196,3 +206,42 @@ def place_attention_pool(gat, places: th.Tensor, query: th.Tensor, segments: Pla
     messages = F.linear(pooled, gat.lin_l.weight, key_bias)
     # A sample without places receives no message (PyG's sum over no edges is 0).
     return messages * (segments.counts > 0).unsqueeze(1).to(messages.dtype)
+
+
+class GCNReadout(th.autograd.Function):
+    """``(A h)`` at the given rows and ``mean_i (A h)_i`` per sample, for a symmetric CSR
+    ``A`` that is block-diagonal by sample.
+
+    Forward arguments: ``h`` ``(N, C)``, ``A``, ``rows`` ``(R,)`` place indices and a
+    :class:`PlaceSegments`. Returns ``(R, C)`` and ``(B, C)``.
+    """
+
+    @staticmethod
+    def forward(ctx, h, adjacency, rows, segments):
+        crow, col, values = adjacency.crow_indices(), adjacency.col_indices(), adjacency.values()
+        starts = th.index_select(crow, 0, rows)
+        lengths = th.index_select(crow, 0, rows + 1) - starts
+        width = int(lengths.max()) if len(rows) else 0
+        offsets = th.arange(width, device=h.device)
+        entries = starts.unsqueeze(1) + offsets  # (R, width), padded past each row's end
+        present = offsets < lengths.unsqueeze(1)
+        entries = entries.masked_fill(~present, 0)
+        neighbours = th.index_select(col, 0, entries.view(-1))
+        weights = th.index_select(values, 0, entries.view(-1)).to(h.dtype)
+        weights = weights.masked_fill(~present.view(-1), 0.0).view(len(rows), width, 1)
+        gathered = th.index_select(h, 0, neighbours).view(len(rows), width, -1)
+        row_values = (weights * gathered).sum(dim=1)
+        row_sums = _csr_product(adjacency, th.ones(len(h), 1, dtype=values.dtype, device=h.device))
+        counts = th.index_select(segments.counts.clamp(min=1), 0, segments.batch)
+        mean_weights = row_sums.squeeze(1).to(h.dtype) / counts.to(h.dtype)
+        ctx.segments, ctx.num_places = segments, len(h)
+        ctx.save_for_backward(neighbours, weights, mean_weights)
+        return row_values, segments.weighted_sum(mean_weights, h)
+
+    @staticmethod
+    def backward(ctx, grad_rows, grad_mean):
+        neighbours, weights, mean_weights = ctx.saved_tensors
+        grad = ctx.segments.spread(mean_weights, grad_mean)
+        spread_rows = (weights * grad_rows.unsqueeze(1)).flatten(0, 1)
+        grad.index_add_(0, neighbours, spread_rows)
+        return grad, None, None, None
