@@ -81,11 +81,12 @@ def _graph_parts(obs: dict[str, th.Tensor], abstract_mask: th.Tensor) -> dict[st
 
     kept = (obs["edge_mask"] > 0.5).view(-1).nonzero().squeeze(1)
     # index_select rather than [...] indexing throughout, and along dim 0 of 1-D tensors:
-    # several times faster on CPU than a gather along the columns of a (2, E) tensor.
+    # several times faster on CPU than a gather along the columns of a (2, E) tensor. The
+    # method, not torch.index_select, which PyG replaces by a Python wrapper on import.
     ends = []
     for end in (0, 1):
         slots = _as_index(obs["edge_index"][:, end]) + offsets.view(-1, 1)  # (B, E)
-        ends.append(th.index_select(place_of_slot, 0, th.index_select(slots.view(-1), 0, kept)))
+        ends.append(place_of_slot.index_select(0, slots.view(-1).index_select(0, kept)))
     place_edges = th.stack(ends)
     place_batch = th.div(place_slots, max_nodes, rounding_mode="floor")
     return {
@@ -147,12 +148,12 @@ def decode_observation(obs: dict[str, th.Tensor], cache: GraphCache | None = Non
     neighbors = _as_index(obs["neighbors"])
     has_neighbor = neighbors >= 0
     neighbor_slots = (neighbors.clamp(min=0) + parts["offsets"].view(-1, 1)).view(-1)
-    neighbor_index = th.index_select(place_of_slot, 0, neighbor_slots).view(batch_size, 4)
+    neighbor_index = place_of_slot.index_select(0, neighbor_slots).view(batch_size, 4)
     neighbor_index = neighbor_index.masked_fill(~has_neighbor, 0)
     sample_of_neighbor = th.arange(batch_size, device=device).view(-1, 1).expand(-1, 4)
 
     data = HeteroData()
-    data[PLACE].x = th.index_select(x.reshape(-1, num_features), 0, place_slots)
+    data[PLACE].x = x.reshape(-1, num_features).index_select(0, place_slots)
     data[PLACE].batch = parts["place_batch"]
     data[ABSTRACT].x = x[abstract_mask]
     data[PLACE_TO_PLACE].edge_index = parts["place_edges"]

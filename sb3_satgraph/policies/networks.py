@@ -123,7 +123,7 @@ def _global_attention(
     num_graphs = len(query)
     x_l = gat.lin_l(keys).view(-1, heads, channels)
     x_r = gat.lin_r(query).view(-1, heads, channels)
-    pairs = x_l + th.index_select(x_r, 0, batch)
+    pairs = x_l + x_r.index_select(0, batch)
     scores = _attention_scores(gat, F.leaky_relu(pairs, gat.negative_slope, inplace=True))
     alpha = softmax(scores, batch, num_nodes=num_graphs)  # per sample
     messages = x_l.new_zeros(num_graphs, heads, channels)
@@ -141,7 +141,7 @@ def _attention_scores(gat: GATv2Conv, activated: th.Tensor) -> th.Tensor:
 def _gather_rows(table: th.Tensor, index: th.Tensor) -> th.Tensor:
     """``table[index]`` for an index of any shape; ``index_select`` (and its ``index_add``
     backward) is several times faster on CPU than advanced indexing."""
-    return th.index_select(table, 0, index.reshape(-1)).view(*index.shape, *table.shape[1:])
+    return table.index_select(0, index.reshape(-1)).view(*index.shape, *table.shape[1:])
 
 
 def place_segments(data: HeteroData) -> PlaceSegments:
@@ -239,7 +239,11 @@ class HeteroGraphEncoder(nn.Module):
             abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
         else:
             abstract = _global_attention(gat, place, batch, abstract)
-        rows, mean = GCNReadout.apply(place, adjacency, neighbors.reshape(-1), segments)
+        if place.requires_grad:
+            rows, mean = GCNReadout.apply(place, adjacency, neighbors.reshape(-1), segments)
+        else:  # acting: one sparse product is fewer small operations at batch 1-8
+            spread = _gcn_spread(adjacency, place)
+            rows, mean = spread.index_select(0, neighbors.reshape(-1)), segments.mean(spread)
         neighbor_rows = _gcn_linear(gcn, rows).view(*neighbors.shape, -1)
         pooled = _gcn_linear(gcn, mean)
         return neighbor_rows, pooled, abstract

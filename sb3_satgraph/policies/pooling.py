@@ -107,9 +107,9 @@ class PlaceSegments:
         peak = th.full(
             (self.num_graphs,), -th.inf, dtype=scores.dtype, device=scores.device
         ).scatter_reduce_(0, self.batch, scores, "amax")
-        exp = th.exp(scores - th.index_select(peak, 0, self.batch))
+        exp = th.exp(scores - peak.index_select(0, self.batch))
         total = self.sum(exp)
-        return exp / th.index_select(total, 0, self.batch)
+        return exp / total.index_select(0, self.batch)
 
 
 def _csr_product(matrix: th.Tensor, dense: th.Tensor) -> th.Tensor:
@@ -149,7 +149,7 @@ class PlaceAttentionPool(th.autograd.Function):
     @staticmethod
     def forward(ctx, places, query_rows, weight, att, segments, slope):
         batch = segments.batch
-        activated = th.index_select(query_rows, 0, batch).addmm_(places, weight.t())
+        activated = query_rows.index_select(0, batch).addmm_(places, weight.t())
         activated = F.leaky_relu(activated, slope, inplace=True)
         alpha = segments.softmax(activated @ att)
         ctx.segments, ctx.slope = segments, slope
@@ -166,7 +166,7 @@ class PlaceAttentionPool(th.autograd.Function):
         grad_alpha = th.sparse.sampled_addmm(pattern, places, grad.t(), beta=0.0).values()
         # Softmax backward: alpha_j (grad_alpha_j - sum_k alpha_k grad_alpha_k).
         expected = segments.sum(alpha * grad_alpha)
-        grad_scores = alpha * (grad_alpha - th.index_select(expected, 0, segments.batch))
+        grad_scores = alpha * (grad_alpha - expected.index_select(0, segments.batch))
         grad_activated = th.ops.aten.leaky_relu_backward(
             grad_scores.unsqueeze(1) * att, activated, ctx.slope, True
         )
@@ -219,20 +219,20 @@ class GCNReadout(th.autograd.Function):
     @staticmethod
     def forward(ctx, h, adjacency, rows, segments):
         crow, col, values = adjacency.crow_indices(), adjacency.col_indices(), adjacency.values()
-        starts = th.index_select(crow, 0, rows)
-        lengths = th.index_select(crow, 0, rows + 1) - starts
+        starts = crow.index_select(0, rows)
+        lengths = crow.index_select(0, rows + 1) - starts
         width = int(lengths.max()) if len(rows) else 0
         offsets = th.arange(width, device=h.device)
         entries = starts.unsqueeze(1) + offsets  # (R, width), padded past each row's end
         present = offsets < lengths.unsqueeze(1)
         entries = entries.masked_fill(~present, 0)
-        neighbours = th.index_select(col, 0, entries.view(-1))
-        weights = th.index_select(values, 0, entries.view(-1)).to(h.dtype)
+        neighbours = col.index_select(0, entries.view(-1))
+        weights = values.index_select(0, entries.view(-1)).to(h.dtype)
         weights = weights.masked_fill(~present.view(-1), 0.0).view(len(rows), width, 1)
-        gathered = th.index_select(h, 0, neighbours).view(len(rows), width, -1)
+        gathered = h.index_select(0, neighbours).view(len(rows), width, -1)
         row_values = (weights * gathered).sum(dim=1)
         row_sums = _csr_product(adjacency, th.ones(len(h), 1, dtype=values.dtype, device=h.device))
-        counts = th.index_select(segments.counts.clamp(min=1), 0, segments.batch)
+        counts = segments.counts.clamp(min=1).index_select(0, segments.batch)
         mean_weights = row_sums.squeeze(1).to(h.dtype) / counts.to(h.dtype)
         ctx.segments, ctx.num_places = segments, len(h)
         ctx.save_for_backward(neighbours, weights, mean_weights)

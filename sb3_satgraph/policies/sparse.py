@@ -50,9 +50,7 @@ def gcn_adjacency(edge_index: th.Tensor, num_nodes: int) -> th.Tensor:
     values[loops] = inv_sqrt * inv_sqrt
     moved = th.arange(len(src), device=src.device) + src + 1
     cols.index_copy_(0, moved, dst)
-    values.index_copy_(
-        0, moved, th.index_select(inv_sqrt, 0, src) * th.index_select(inv_sqrt, 0, dst)
-    )
+    values.index_copy_(0, moved, inv_sqrt.index_select(0, src) * inv_sqrt.index_select(0, dst))
     with warnings.catch_warnings():
         # "Sparse CSR tensor support is in beta": matrix @ dense is all that is used.
         warnings.simplefilter("ignore", UserWarning)
