@@ -34,10 +34,10 @@ autograd in double precision.
 
 from __future__ import annotations
 
-import warnings
-
 import torch as th
 import torch.nn.functional as F
+
+from sb3_satgraph.policies.sparse import csr_matmul, csr_tensor
 
 
 class PlaceSegments:
@@ -65,33 +65,24 @@ class PlaceSegments:
 
     def _matrix(self, values: th.Tensor) -> th.Tensor:
         """``(B, N)``: row b holds ``values`` at the columns of sample b's places."""
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # "CSR support is in beta"
-            return th.sparse_csr_tensor(
-                self.ptr, self.rows, values, (self.num_graphs, len(self.rows))
-            )
+        return csr_tensor(self.ptr, self.rows, values, (self.num_graphs, len(self.rows)))
 
     def _spread_matrix(self, values: th.Tensor) -> th.Tensor:
         """``(N, B)``: row j holds ``values[j]`` at the column of its sample."""
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
-            return th.sparse_csr_tensor(
-                th.arange(len(self.rows) + 1, device=self.batch.device),
-                self.batch,
-                values,
-                (len(self.rows), self.num_graphs),
-            )
+        num_places = len(self.rows)
+        crow = th.arange(num_places + 1, device=self.batch.device)
+        return csr_tensor(crow, self.batch, values, (num_places, self.num_graphs))
 
     def weighted_sum(self, weights: th.Tensor, rows: th.Tensor) -> th.Tensor:
         """``(B, d)``: ``sum_j weights_j rows_j`` over each sample's places."""
-        return _csr_product(self._matrix(weights.to(rows.dtype)), rows)
+        return csr_matmul(self._matrix(weights.to(rows.dtype)), rows)
 
     def sum(self, rows: th.Tensor) -> th.Tensor:
         """``(B, d)`` sum of each sample's rows (``rows`` may also be ``(N,)``)."""
         unit = self.unit if rows.dtype == th.float32 else self.unit.to(rows.dtype)
         if rows.dim() == 1:
-            return _csr_product(self._matrix(unit), rows.unsqueeze(1)).squeeze(1)
-        return _csr_product(self._matrix(unit), rows)
+            return csr_matmul(self._matrix(unit), rows.unsqueeze(1)).squeeze(1)
+        return csr_matmul(self._matrix(unit), rows)
 
     def mean(self, rows: th.Tensor) -> th.Tensor:
         """``(B, d)`` mean of each sample's rows, differentiable (0 for a sample without)."""
@@ -100,7 +91,7 @@ class PlaceSegments:
 
     def spread(self, weights: th.Tensor, per_sample: th.Tensor) -> th.Tensor:
         """``(N, d)``: row j is ``weights_j * per_sample[batch_j]``."""
-        return _csr_product(self._spread_matrix(weights.to(per_sample.dtype)), per_sample)
+        return csr_matmul(self._spread_matrix(weights.to(per_sample.dtype)), per_sample)
 
     def softmax(self, scores: th.Tensor) -> th.Tensor:
         """Softmax of ``(N,)`` scores within each sample."""
@@ -110,14 +101,6 @@ class PlaceSegments:
         exp = th.exp(scores - peak.index_select(0, self.batch))
         total = self.sum(exp)
         return exp / total.index_select(0, self.batch)
-
-
-def _csr_product(matrix: th.Tensor, dense: th.Tensor) -> th.Tensor:
-    # addmm into an empty tensor with beta=0: one pass, where `matrix @ dense` on the CPU
-    # zero-fills, computes into a temporary and copies (see sparse.csr_matmul).
-    dense = dense.contiguous()
-    out = dense.new_empty(matrix.shape[0], dense.shape[1])
-    return th.addmm(out, matrix, dense, beta=0, out=out)
 
 
 class _SegmentSum(th.autograd.Function):
@@ -231,7 +214,7 @@ class GCNReadout(th.autograd.Function):
         weights = weights.masked_fill(~present.view(-1), 0.0).view(len(rows), width, 1)
         gathered = h.index_select(0, neighbours).view(len(rows), width, -1)
         row_values = (weights * gathered).sum(dim=1)
-        row_sums = _csr_product(adjacency, th.ones(len(h), 1, dtype=values.dtype, device=h.device))
+        row_sums = csr_matmul(adjacency, th.ones(len(h), 1, dtype=values.dtype, device=h.device))
         counts = segments.counts.clamp(min=1).index_select(0, segments.batch)
         mean_weights = row_sums.squeeze(1).to(h.dtype) / counts.to(h.dtype)
         ctx.segments, ctx.num_places = segments, len(h)

@@ -51,10 +51,15 @@ def gcn_adjacency(edge_index: th.Tensor, num_nodes: int) -> th.Tensor:
     moved = th.arange(len(src), device=src.device) + src + 1
     cols.index_copy_(0, moved, dst)
     values.index_copy_(0, moved, inv_sqrt.index_select(0, src) * inv_sqrt.index_select(0, dst))
+    return csr_tensor(crow, cols, values, (num_nodes, num_nodes))
+
+
+def csr_tensor(crow: th.Tensor, cols: th.Tensor, values: th.Tensor, shape: tuple) -> th.Tensor:
+    """``torch.sparse_csr_tensor`` without its "CSR support is in beta" warning: matrix @
+    dense, the only operation used on these matrices, is stable."""
     with warnings.catch_warnings():
-        # "Sparse CSR tensor support is in beta": matrix @ dense is all that is used.
         warnings.simplefilter("ignore", UserWarning)
-        return th.sparse_csr_tensor(crow, cols, values, (num_nodes, num_nodes))
+        return th.sparse_csr_tensor(crow, cols, values, shape)
 
 
 def csr_matmul(adjacency: th.Tensor, dense: th.Tensor) -> th.Tensor:
