@@ -30,7 +30,6 @@ from sb3_satgraph.envs.observation import (
 )
 from sb3_satgraph.policies.decode import GraphCache, decode_observation
 from sb3_satgraph.policies.networks import SATGraphNetwork
-from sb3_satgraph.policies.parallel import MIN_PART, GradientWorkers, split_evaluate_actions
 from sb3_satgraph.world.graph import Action
 
 NUM_ACTIONS = len(Action)  # one logit per move, in Action order
@@ -249,45 +248,12 @@ class SATGraphPolicy(_GraphPolicyMixin, ActorCriticPolicy):
         gnn: str = "hetero",
         hidden_dim: int = 64,
         heads: int = 1,
-        sgd_workers: int = 0,
         **kwargs: Any,
     ) -> None:
         kwargs = self._init_graph_policy(
             observation_space, action_space, gnn, hidden_dim, heads, kwargs
         )
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
-        self.sgd_workers = sgd_workers
-        self._workers: GradientWorkers | None = None
-        self._is_gradient_worker = False
-
-    def __getstate__(self) -> dict[str, Any]:
-        return {**super().__getstate__(), "_workers": None}
-
-    def _gradient_workers(self, batch_size: int) -> GradientWorkers | None:
-        if (
-            self.sgd_workers == 0
-            or self._is_gradient_worker
-            or not self.training
-            or not th.is_grad_enabled()
-            or batch_size < MIN_PART * (self.sgd_workers + 1)
-        ):
-            return None
-        if self._workers is not None and not self._workers.matches(self):
-            self.stop_gradient_workers()
-        if self._workers is None:
-            self._workers = GradientWorkers(self, self.sgd_workers)
-        return self._workers
-
-    def stop_gradient_workers(self) -> None:
-        if self._workers is not None:
-            self._workers.close()
-            self._workers = None
-
-    def evaluate_actions(self, obs, actions):
-        workers = self._gradient_workers(len(actions))
-        if workers is None:
-            return super().evaluate_actions(obs, actions)
-        return split_evaluate_actions(workers, super().evaluate_actions, obs, actions)
 
     def _predict(self, observation: dict[str, th.Tensor], deterministic: bool = False) -> th.Tensor:
         if not deterministic:
