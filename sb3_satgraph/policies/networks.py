@@ -19,12 +19,12 @@ Each encoder has two paths that compute the same function from the same paramete
     over the places are read, so ``W`` multiplies ``4 + 1`` rows per sample instead of
     every place (``mean(A h) W^T + b = mean((A h) W^T + b)``), and those ``A h`` rows and
     that mean are formed from ``h`` directly, without ``A h`` at every place
-    (:class:`~sb3_satgraph.policies.pooling.GCNReadout`);
+    (:class:`~sb3_satgraph.policies.pooling.PlaceReadouts`);
   - the neighbours' attention (at most 4 keys per sample) runs on dense ``(B, 4)``
     tensors, transforming only the neighbours, instead of a scatter softmax;
-  - layer 3's attention from every place (one head) is one autograd function with a
-    hand-written backward, and sums over a sample's places are CSR products
-    (:mod:`~sb3_satgraph.policies.pooling`).
+  - layer 3's attention from every place (one head) and that GCN readout are one
+    autograd function with a hand-written backward, and sums over a sample's places are
+    CSR products (:mod:`~sb3_satgraph.policies.pooling`).
 
 ``tests/test_fast_path.py`` checks that both paths agree to 1e-5 on shipped models.
 """
@@ -49,7 +49,7 @@ from sb3_satgraph.policies.decode import (
     PLACE_TO_ABSTRACT,
     PLACE_TO_PLACE,
 )
-from sb3_satgraph.policies.pooling import GCNReadout, PlaceSegments, place_attention_pool
+from sb3_satgraph.policies.pooling import PlaceSegments, place_attention_pool, place_readouts
 from sb3_satgraph.policies.sparse import SymmetricGCNConv, gcn_adjacency, symmetric_spmm
 
 GNN_TYPES = ("hetero", "gcn", "static_attention")
@@ -234,14 +234,19 @@ class HeteroGraphEncoder(nn.Module):
         last = self.layers[-1]
         gat, gcn = last.convs[PLACE_TO_ABSTRACT], last.convs[PLACE_TO_PLACE]
         segments = place_segments(data)
-        if gat.heads == 1:
-            messages = place_attention_pool(gat, place, abstract, segments)
+        if gat.heads == 1 and place.requires_grad:
+            messages, rows, mean = place_readouts(
+                gat, place, abstract, adjacency, neighbors.reshape(-1), segments
+            )
             abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
         else:
-            abstract = _global_attention(gat, place, batch, abstract)
-        if place.requires_grad:
-            rows, mean = GCNReadout.apply(place, adjacency, neighbors.reshape(-1), segments)
-        else:  # acting: one sparse product is fewer small operations at batch 1-8
+            # Acting (no gradient: one sparse product is fewer small operations at batch
+            # 1-8) and several heads, by PyTorch's autograd.
+            if gat.heads == 1:
+                messages = place_attention_pool(gat, place, abstract, segments)
+                abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
+            else:
+                abstract = _global_attention(gat, place, batch, abstract)
             spread = _gcn_spread(adjacency, place)
             rows, mean = spread.index_select(0, neighbors.reshape(-1)), segments.mean(spread)
         neighbor_rows = _gcn_linear(gcn, rows).view(*neighbors.shape, -1)

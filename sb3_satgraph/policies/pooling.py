@@ -7,7 +7,7 @@ PyTorch's autograd, that is about twelve passes over place-sized ``(N, 64)`` ten
 and twenty backward: gathers of the query rows, a ``(N, 64)`` product of the weights with
 the keys, a scatter softmax, a scatter sum, and each one's backward. It is the largest
 share of an SGD update after the matrix products (``benchmarks/profile_policy.py``).
-:class:`PlaceAttentionPool` computes the same function with fewer passes:
+:class:`PlaceReadouts` computes the same function with fewer passes:
 
 * the message ``sum_j alpha_j (W p_j + b)`` equals ``W (sum_j alpha_j p_j) + b`` because
   the weights of a sample sum to 1, so the keys' transform is needed only inside the
@@ -19,16 +19,21 @@ share of an SGD update after the matrix products (``benchmarks/profile_policy.py
 * the backward is written by hand from the saved activations, and the score gradient
   ``p_j . g_b`` is a sampled matrix product (only the ``N`` entries that exist).
 
-Only one attention head is fused; :func:`place_attention_pool` is called for that case.
+Only one attention head is fused.
 
 **GCN readout.** Only ``A h`` at the robot's 4 neighbours and its mean over each sample's
 places are read from layer 3's GCN. Both are linear in ``h`` with known coefficients: the
 neighbours' rows of ``A`` (at most 5 entries each) and, since ``A`` is symmetric,
-``mean_i (A h)_i = sum_j (rowsum(A)_j / n) h_j``. :class:`GCNReadout` computes them from
-``h`` directly, forward and backward, instead of forming ``A h`` at every place and
-scattering its gradient back through a second sparse product.
+``mean_i (A h)_i = sum_j (rowsum(A)_j / n) h_j``. They are computed from ``h`` directly,
+forward and backward, instead of forming ``A h`` at every place and scattering its
+gradient back through a second sparse product.
 
-``tests/test_pooling.py`` checks both functions and their gradients against PyTorch's
+**Both at once.** :class:`PlaceReadouts` computes the attention and the GCN readout in one
+autograd function, so that their backward writes one place-sized gradient instead of two
+that autograd then adds (x1.05 on an SGD update at minibatch 128, 30.4 against 28.9 ms,
+median of 8 interleaved repeats).
+
+``tests/test_pooling.py`` checks the function and its gradients against PyTorch's
 autograd in double precision.
 """
 
@@ -118,113 +123,181 @@ class _SegmentSum(th.autograd.Function):
         return segments.spread(unit, grad), None
 
 
-class PlaceAttentionPool(th.autograd.Function):
-    """``sum_j alpha_j p_j`` per sample, ``alpha`` GATv2's one-head attention weights.
+def _attention_weights(places, query_rows, weight, att, segments, slope):
+    """GATv2's one-head scores into each sample's abstract node, and their softmax.
 
-    ``alpha_j = softmax_j(att . leaky_relu(W p_j + query_rows[b_j]))`` over the places ``j``
-    of sample ``b``, where ``query_rows`` already holds ``W_r q_b + b_r + b_l``.
+    ``query_rows`` ``(B, D)`` already holds ``W_r q_b + b_r + b_l``. Returns the activated
+    ``leaky_relu(W p_j + query_rows[b_j])`` ``(N, D)`` and the weights ``alpha`` ``(N,)``.
+    """
+    activated = query_rows.index_select(0, segments.batch).addmm_(places, weight.t())
+    activated = F.leaky_relu(activated, slope, inplace=True)
+    return activated, segments.softmax(activated @ att)
 
-    Forward arguments: ``places`` ``(N, C)``, ``query_rows`` ``(B, D)``, ``weight``
-    ``(D, C)`` (the keys' ``lin_l.weight``), ``att`` ``(D,)``, a :class:`PlaceSegments`
-    and the leaky-ReLU slope. Returns ``(B, C)``.
+
+def _readout_coefficients(h, adjacency, rows, segments):
+    """The coefficients of ``(A h)`` at ``rows`` and of ``mean_i (A h)_i`` in ``h``.
+
+    Returns the columns ``(R * width,)`` and values ``(R, width, 1)`` of ``A``'s rows
+    ``rows`` (padded with weight 0 past each row's end), and the mean's weight of each
+    place, ``rowsum(A)_j / n_b`` (``A`` is symmetric, so ``sum_i (A h)_i = sum_j
+    rowsum(A)_j h_j``).
+    """
+    crow, col, values = adjacency.crow_indices(), adjacency.col_indices(), adjacency.values()
+    starts = crow.index_select(0, rows)
+    lengths = crow.index_select(0, rows + 1) - starts
+    width = int(lengths.max()) if len(rows) else 0
+    offsets = th.arange(width, device=h.device)
+    entries = starts.unsqueeze(1) + offsets  # (R, width), padded past each row's end
+    present = offsets < lengths.unsqueeze(1)
+    entries = entries.masked_fill(~present, 0)
+    neighbours = col.index_select(0, entries.view(-1))
+    weights = values.index_select(0, entries.view(-1)).to(h.dtype)
+    weights = weights.masked_fill(~present.view(-1), 0.0).view(len(rows), width, 1)
+    row_sums = csr_matmul(adjacency, th.ones(len(h), 1, dtype=values.dtype, device=h.device))
+    counts = segments.counts.clamp(min=1).index_select(0, segments.batch)
+    mean_weights = row_sums.squeeze(1).to(h.dtype) / counts.to(h.dtype)
+    return neighbours, weights, mean_weights
+
+
+class PlaceReadouts(th.autograd.Function):
+    """Layer 3's two readouts of the place embeddings ``h``, forward and backward by hand.
+
+    * ``sum_j alpha_j h_j`` per sample, ``alpha`` GATv2's one-head attention weights
+      ``softmax_j(att . leaky_relu(W h_j + query_rows[b_j]))`` over the sample's places;
+    * ``(A h)`` at ``rows`` (the robot's neighbours) and ``mean_i (A h)_i`` per sample.
+
+    Both read the same ``h``. The forward forms the attention's and the mean's per-sample
+    sums in one ``(2B, N)`` CSR product, so ``h`` is read once. The backward writes a single
+    place-sized gradient: one ``(N, 2B)`` spread of both per-sample gradients, then the
+    keys' transform added in place, then the neighbours' rows. Two separate functions
+    would each write their own gradient and autograd would add them.
+
+    Forward arguments: ``h`` ``(N, C)``, ``query_rows`` ``(B, D)``, ``weight`` ``(D, C)``
+    (the keys' ``lin_l.weight``), ``att`` ``(D,)``, a :class:`PlaceSegments`, the leaky-ReLU
+    slope, the symmetric block-diagonal CSR ``A`` and ``rows`` ``(R,)``. Returns the
+    attention-pooled ``(B, C)``, the rows ``(R, C)`` and the mean ``(B, C)``.
     """
 
     @staticmethod
-    def forward(ctx, places, query_rows, weight, att, segments, slope):
-        batch = segments.batch
-        activated = query_rows.index_select(0, batch).addmm_(places, weight.t())
-        activated = F.leaky_relu(activated, slope, inplace=True)
-        alpha = segments.softmax(activated @ att)
+    def forward(ctx, h, query_rows, weight, att, segments, slope, adjacency, rows):
+        num_places, num_graphs = len(h), segments.num_graphs
+        activated, alpha = _attention_weights(h, query_rows, weight, att, segments, slope)
+        neighbours, weights, mean_weights = _readout_coefficients(h, adjacency, rows, segments)
+        row_values = (weights * h.index_select(0, neighbours).view(*weights.shape[:2], -1)).sum(1)
+        stacked = csr_tensor(
+            th.cat([segments.ptr[:-1], segments.ptr + num_places]),
+            th.cat([segments.rows, segments.rows]),
+            th.cat([alpha, mean_weights]),
+            (2 * num_graphs, num_places),
+        )
+        sums = csr_matmul(stacked, h)
         ctx.segments, ctx.slope = segments, slope
-        ctx.save_for_backward(places, weight, att, activated, alpha)
-        return segments.weighted_sum(alpha, places)
+        ctx.save_for_backward(h, weight, att, activated, alpha, neighbours, weights, mean_weights)
+        return sums[:num_graphs], row_values, sums[num_graphs:]
 
     @staticmethod
-    def backward(ctx, grad):
-        places, weight, att, activated, alpha = ctx.saved_tensors
+    def backward(ctx, grad_pooled, grad_rows, grad_mean):
+        h, weight, att, activated, alpha, neighbours, weights, mean_weights = ctx.saved_tensors
         segments = ctx.segments
-        grad = grad.contiguous()
-        # d out_b / d alpha_j = p_j . g_b: only the N (place, own sample) entries of P G^T.
+        batch, num_graphs, num_places = segments.batch, segments.num_graphs, len(h)
+        grad_pooled = grad_pooled.contiguous()
+        # d pooled_b / d alpha_j = h_j . g_b: only the N (place, own sample) entries of H G^T.
         pattern = segments._spread_matrix(alpha)
-        grad_alpha = th.sparse.sampled_addmm(pattern, places, grad.t(), beta=0.0).values()
+        grad_alpha = th.sparse.sampled_addmm(pattern, h, grad_pooled.t(), beta=0.0).values()
         # Softmax backward: alpha_j (grad_alpha_j - sum_k alpha_k grad_alpha_k).
         expected = segments.sum(alpha * grad_alpha)
-        grad_scores = alpha * (grad_alpha - expected.index_select(0, segments.batch))
+        grad_scores = alpha * (grad_alpha - expected.index_select(0, batch))
         grad_activated = th.ops.aten.leaky_relu_backward(
             grad_scores.unsqueeze(1) * att, activated, ctx.slope, True
         )
-        grad_places = segments.spread(alpha, grad).addmm_(grad_activated, weight)
+        # Row j of the spread holds alpha_j at column b_j and mean_weights_j at B + b_j.
+        spread = csr_tensor(
+            th.arange(0, 2 * num_places + 1, 2, device=batch.device),
+            th.stack([batch, batch + num_graphs], dim=1).view(-1),
+            th.stack([alpha, mean_weights], dim=1).view(-1),
+            (num_places, 2 * num_graphs),
+        )
+        grad_h = csr_matmul(spread, th.cat([grad_pooled, grad_mean]))
+        grad_h.addmm_(grad_activated, weight)
+        grad_h.index_add_(0, neighbours, (weights * grad_rows.unsqueeze(1)).flatten(0, 1))
         return (
-            grad_places,
+            grad_h,
             segments.sum(grad_activated),
-            grad_activated.t() @ places,
+            grad_activated.t() @ h,
             activated.t() @ grad_scores,
+            None,
+            None,
             None,
             None,
         )
 
 
-def place_attention_pool(gat, places: th.Tensor, query: th.Tensor, segments: PlaceSegments):
-    """Messages ``(B, D)`` of a one-head bipartite ``GATv2Conv`` from every place to its
-    sample's abstract node (before the residual and the bias).
+def _query_rows(gat, query: th.Tensor) -> th.Tensor:
+    """``W_r q + b_r + b_l``: everything of a score that depends on the sample only."""
+    query_rows = gat.lin_r(query)
+    return query_rows if gat.lin_l.bias is None else query_rows + gat.lin_l.bias
+
+
+def _messages(gat, pooled: th.Tensor, segments: PlaceSegments) -> th.Tensor:
+    """``sum_j alpha_j (W h_j + b) = W (sum_j alpha_j h_j) + b`` (the weights sum to 1)."""
+    messages = F.linear(pooled, gat.lin_l.weight, gat.lin_l.bias)
+    # A sample without places receives no message (PyG's sum over no edges is 0).
+    return messages * (segments.counts > 0).unsqueeze(1).to(messages.dtype)
+
+
+def place_readouts(
+    gat,
+    places: th.Tensor,
+    query: th.Tensor,
+    adjacency: th.Tensor,
+    rows: th.Tensor,
+    segments: PlaceSegments,
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """Layer 3's readouts with gradients (:class:`PlaceReadouts`).
+
+    Returns the messages ``(B, D)`` of a one-head bipartite ``GATv2Conv`` from every place
+    to its sample's abstract node (before the residual and the bias), ``(A h)`` at ``rows``
+    and ``mean_i (A h)_i`` per sample.
 
     Parameters
     ----------
     gat : torch_geometric.nn.GATv2Conv
         One head, ``share_weights=False``, no edge features.
     places : torch.Tensor
-        ``(N, C)`` place embeddings, each sample's rows contiguous.
+        ``(N, C)`` place embeddings ``h``, each sample's rows contiguous.
     query : torch.Tensor
         ``(B, C_q)`` abstract-node embeddings.
+    adjacency : torch.Tensor
+        The symmetric, block-diagonal normalised GCN operator ``A`` (CSR).
+    rows : torch.Tensor
+        ``(R,)`` place indices whose ``A h`` rows are wanted.
     segments : PlaceSegments
         The places' samples.
     """
-    key_bias = gat.lin_l.bias
-    query_rows = gat.lin_r(query)
-    if key_bias is not None:
-        query_rows = query_rows + key_bias
-    pooled = PlaceAttentionPool.apply(
-        places, query_rows, gat.lin_l.weight, gat.att.view(-1), segments, gat.negative_slope
+    pooled, row_values, mean = PlaceReadouts.apply(
+        places,
+        _query_rows(gat, query),
+        gat.lin_l.weight,
+        gat.att.view(-1),
+        segments,
+        gat.negative_slope,
+        adjacency,
+        rows,
     )
-    messages = F.linear(pooled, gat.lin_l.weight, key_bias)
-    # A sample without places receives no message (PyG's sum over no edges is 0).
-    return messages * (segments.counts > 0).unsqueeze(1).to(messages.dtype)
+    return _messages(gat, pooled, segments), row_values, mean
 
 
-class GCNReadout(th.autograd.Function):
-    """``(A h)`` at the given rows and ``mean_i (A h)_i`` per sample, for a symmetric CSR
-    ``A`` that is block-diagonal by sample.
-
-    Forward arguments: ``h`` ``(N, C)``, ``A``, ``rows`` ``(R,)`` place indices and a
-    :class:`PlaceSegments`. Returns ``(R, C)`` and ``(B, C)``.
-    """
-
-    @staticmethod
-    def forward(ctx, h, adjacency, rows, segments):
-        crow, col, values = adjacency.crow_indices(), adjacency.col_indices(), adjacency.values()
-        starts = crow.index_select(0, rows)
-        lengths = crow.index_select(0, rows + 1) - starts
-        width = int(lengths.max()) if len(rows) else 0
-        offsets = th.arange(width, device=h.device)
-        entries = starts.unsqueeze(1) + offsets  # (R, width), padded past each row's end
-        present = offsets < lengths.unsqueeze(1)
-        entries = entries.masked_fill(~present, 0)
-        neighbours = col.index_select(0, entries.view(-1))
-        weights = values.index_select(0, entries.view(-1)).to(h.dtype)
-        weights = weights.masked_fill(~present.view(-1), 0.0).view(len(rows), width, 1)
-        gathered = h.index_select(0, neighbours).view(len(rows), width, -1)
-        row_values = (weights * gathered).sum(dim=1)
-        row_sums = csr_matmul(adjacency, th.ones(len(h), 1, dtype=values.dtype, device=h.device))
-        counts = segments.counts.clamp(min=1).index_select(0, segments.batch)
-        mean_weights = row_sums.squeeze(1).to(h.dtype) / counts.to(h.dtype)
-        ctx.segments, ctx.num_places = segments, len(h)
-        ctx.save_for_backward(neighbours, weights, mean_weights)
-        return row_values, segments.weighted_sum(mean_weights, h)
-
-    @staticmethod
-    def backward(ctx, grad_rows, grad_mean):
-        neighbours, weights, mean_weights = ctx.saved_tensors
-        grad = ctx.segments.spread(mean_weights, grad_mean)
-        spread_rows = (weights * grad_rows.unsqueeze(1)).flatten(0, 1)
-        grad.index_add_(0, neighbours, spread_rows)
-        return grad, None, None, None
+def place_attention_pool(gat, places: th.Tensor, query: th.Tensor, segments: PlaceSegments):
+    """The messages of :func:`place_readouts` alone, without gradients (acting needs
+    nothing else)."""
+    if th.is_grad_enabled() and places.requires_grad:
+        raise ValueError("place_attention_pool takes no gradients; use place_readouts")
+    activated, alpha = _attention_weights(
+        places,
+        _query_rows(gat, query),
+        gat.lin_l.weight,
+        gat.att.view(-1),
+        segments,
+        gat.negative_slope,
+    )
+    return _messages(gat, segments.weighted_sum(alpha, places), segments)
