@@ -35,6 +35,7 @@ import sb3_satgraph  # noqa: F401
 from sb3_satgraph.cli import restart_with_tuned_allocator
 from sb3_satgraph.envs.observation import EXTRA_CHANNELS
 from sb3_satgraph.policies import GNN_TYPES, SATGraphPolicy
+from sb3_satgraph.training.buffers import GraphRolloutBuffer
 
 ENV_ID = "SATGraph-SAT-v0"
 
@@ -155,11 +156,16 @@ class TimedPPO(PPO):
 
 
 def bench_ppo(policy_class, gnn: str, hidden_dim: int, steps: int) -> tuple[float, dict]:
-    """End-to-end env steps/s of a short PPO run, and its rollout / SGD seconds."""
+    """End-to-end env steps/s of a short PPO run, and its rollout / SGD seconds.
+
+    Our policy runs as the zoo configs train it, with ``GraphRolloutBuffer``; the plain
+    network with SB3's ``DictRolloutBuffer``.
+    """
     env = make_vec_env(ENV_ID, n_envs=8, seed=0, env_kwargs=env_kwargs(True))
     model = TimedPPO(
         policy_class,
         env,
+        rollout_buffer_class=GraphRolloutBuffer if policy_class is SATGraphPolicy else None,
         n_steps=256,
         batch_size=128,
         n_epochs=10,

@@ -57,6 +57,12 @@ def test_train_enjoy_and_evaluate_end_to_end(tmp_path):
     run = tmp_path / "logs" / "ppo" / "SATGraph-SAT-v0_1"
     model = run / "SATGraph-SAT-v0.zip"
     assert model.is_file()
+    from stable_baselines3 import PPO
+
+    from sb3_satgraph.training.buffers import GraphRolloutBuffer
+
+    # ppo.yml names the buffer by import path; the zoo hands the class to PPO.
+    assert PPO.load(model, device="cpu").rollout_buffer_class is GraphRolloutBuffer
     monitor = (run / "0.monitor.csv").read_text().splitlines()
     assert monitor[1] == "r,l,t,search_entropy,track_entropy,n_discovered,num_targets"
 

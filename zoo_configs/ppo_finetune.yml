@@ -30,6 +30,8 @@ SATGraph-v0:
   target_kl: 0.01
   monitor_kwargs: "dict(info_keywords=('search_entropy', 'track_entropy', 'n_discovered', 'num_targets'))"
   callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
+  # Decodes each rollout's graphs once, not once per epoch and minibatch (same updates).
+  rollout_buffer_class: sb3_satgraph.training.buffers.GraphRolloutBuffer
   env_kwargs:
     reward_scale: 0.1
     observation_channels: ['belief_mass', 'view_gain', 'reach_gain']
@@ -51,6 +53,8 @@ SATGraph-Search-v0:
   target_kl: 0.01
   monitor_kwargs: "dict(info_keywords=('search_entropy', 'track_entropy', 'n_discovered', 'num_targets'))"
   callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
+  # Decodes each rollout's graphs once, not once per epoch and minibatch (same updates).
+  rollout_buffer_class: sb3_satgraph.training.buffers.GraphRolloutBuffer
   env_kwargs:
     reward_scale: 0.1
     observation_channels: ['belief_mass', 'view_gain', 'reach_gain']
@@ -72,6 +76,8 @@ SATGraph-Track-v0:
   target_kl: 0.01
   monitor_kwargs: "dict(info_keywords=('search_entropy', 'track_entropy', 'n_discovered', 'num_targets'))"
   callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
+  # Decodes each rollout's graphs once, not once per epoch and minibatch (same updates).
+  rollout_buffer_class: sb3_satgraph.training.buffers.GraphRolloutBuffer
   env_kwargs:
     reward_scale: 0.1
     observation_channels: ['belief_mass', 'view_gain', 'reach_gain']
@@ -93,6 +99,8 @@ SATGraph-SAT-v0:
   target_kl: 0.01
   monitor_kwargs: "dict(info_keywords=('search_entropy', 'track_entropy', 'n_discovered', 'num_targets'))"
   callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
+  # Decodes each rollout's graphs once, not once per epoch and minibatch (same updates).
+  rollout_buffer_class: sb3_satgraph.training.buffers.GraphRolloutBuffer
   env_kwargs:
     reward_scale: 0.1
     observation_channels: ['belief_mass', 'view_gain', 'reach_gain']
@@ -118,6 +126,8 @@ SATGraph-Team-v0:
   target_kl: 0.01
   monitor_kwargs: "dict(info_keywords=('search_entropy', 'track_entropy', 'n_discovered', 'num_targets'))"
   callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
+  # Decodes each rollout's graphs once, not once per epoch and minibatch (same updates).
+  rollout_buffer_class: sb3_satgraph.training.buffers.GraphRolloutBuffer
   env_kwargs:
     reward_scale: 0.1
     num_robots: 2

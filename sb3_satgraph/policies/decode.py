@@ -14,7 +14,7 @@ from torch_geometric.data import HeteroData
 
 from sb3_satgraph.envs.observation import IS_ABSTRACT
 from sb3_satgraph.policies.pooling import PlaceSegments
-from sb3_satgraph.policies.sparse import gcn_adjacency
+from sb3_satgraph.policies.sparse import csr_tensor, gcn_adjacency
 
 PLACE = "place"
 #: The robot's neighbours (V_n of the thesis): a subset of the place nodes, whose
@@ -131,7 +131,6 @@ def decode_observation(obs: dict[str, th.Tensor], cache: GraphCache | None = Non
     """
     x = obs["x"]
     batch_size, _, num_features = x.shape
-    device = x.device
     abstract_column = x[..., IS_ABSTRACT]
     key = (obs["node_mask"], obs["edge_index"], obs["edge_mask"], abstract_column)
     parts = cache.lookup(key) if cache is not None else None
@@ -143,31 +142,216 @@ def decode_observation(obs: dict[str, th.Tensor], cache: GraphCache | None = Non
         if cache is not None:
             cache.store(key, parts)
     place_slots, place_of_slot = parts["place_slots"], parts["place_of_slot"]
-    num_places = len(place_slots)
-
     neighbors = _as_index(obs["neighbors"])
     has_neighbor = neighbors >= 0
     neighbor_slots = (neighbors.clamp(min=0) + parts["offsets"].view(-1, 1)).view(-1)
     neighbor_index = place_of_slot.index_select(0, neighbor_slots).view(batch_size, 4)
-    neighbor_index = neighbor_index.masked_fill(~has_neighbor, 0)
-    sample_of_neighbor = th.arange(batch_size, device=device).view(-1, 1).expand(-1, 4)
+    return _assemble(
+        place_x=x.reshape(-1, num_features).index_select(0, place_slots),
+        abstract_x=x[abstract_mask],
+        place_batch=parts["place_batch"],
+        place_edges=parts["place_edges"],
+        adjacency=parts["adjacency"],
+        neighbor_index=neighbor_index.masked_fill(~has_neighbor, 0),
+        has_neighbor=has_neighbor,
+        action_mask=obs["action_mask"] > 0.5,
+        segments=parts["segments"],
+        place_to_abstract=parts["place_to_abstract"],
+    )
 
+
+def _assemble(
+    place_x: th.Tensor,
+    abstract_x: th.Tensor,
+    place_batch: th.Tensor,
+    place_edges: th.Tensor | None,
+    adjacency: th.Tensor,
+    neighbor_index: th.Tensor,
+    has_neighbor: th.Tensor,
+    action_mask: th.Tensor,
+    segments: PlaceSegments,
+    place_to_abstract: th.Tensor | None = None,
+) -> HeteroData:
+    """The ``HeteroData`` of :func:`decode_observation` from its decoded pieces."""
+    batch_size = len(neighbor_index)
+    num_places = len(place_x)
+    device = place_x.device
+    if place_to_abstract is None:
+        place_to_abstract = th.stack([th.arange(num_places, device=device), place_batch])
+    sample_of_neighbor = th.arange(batch_size, device=device).view(-1, 1).expand(-1, 4)
     data = HeteroData()
-    data[PLACE].x = x.reshape(-1, num_features).index_select(0, place_slots)
-    data[PLACE].batch = parts["place_batch"]
-    data[ABSTRACT].x = x[abstract_mask]
-    data[PLACE_TO_PLACE].edge_index = parts["place_edges"]
-    data[PLACE_TO_PLACE].adjacency = parts["adjacency"]
+    data[PLACE].x = place_x
+    data[PLACE].batch = place_batch
+    data[ABSTRACT].x = abstract_x
+    if place_edges is not None:
+        data[PLACE_TO_PLACE].edge_index = place_edges
+    data[PLACE_TO_PLACE].adjacency = adjacency
     data[NEIGHBOR].place_index = neighbor_index[has_neighbor]
     data[NEIGHBOR].num_nodes = len(data[NEIGHBOR].place_index)
     data[NEIGHBOR_TO_ABSTRACT].edge_index = th.stack(
         [th.arange(data[NEIGHBOR].num_nodes, device=device), sample_of_neighbor[has_neighbor]]
     )
-    data[PLACE_TO_ABSTRACT].edge_index = parts["place_to_abstract"]
+    data[PLACE_TO_ABSTRACT].edge_index = place_to_abstract
     data[PLACE].num_nodes = num_places
     data.neighbor_index = neighbor_index
     data.neighbor_mask = has_neighbor
-    data.action_mask = obs["action_mask"] > 0.5
+    data.action_mask = action_mask
     data.num_graphs = batch_size
-    data.place_segments = parts["segments"]
+    data.place_segments = segments
     return data
+
+
+def _ranges(starts: th.Tensor, lengths: th.Tensor) -> th.Tensor:
+    """``cat([arange(s, s + n) for s, n in zip(starts, lengths)])`` without the loop."""
+    total = int(lengths.sum())
+    first = th.cumsum(lengths, 0) - lengths  # where each range starts in the output
+    shift = th.repeat_interleave(starts - first, lengths, output_size=total)
+    return shift + th.arange(total, device=starts.device)
+
+
+class DecodedRollout:
+    """Every sample of a rollout decoded once; minibatches assembled by index arithmetic.
+
+    PPO visits each rollout sample ``n_epochs`` times, in random minibatches. Indexing and
+    decoding a minibatch of padded observations (slot numbering, edge lists, the
+    normalised adjacency) costs about a sixth of an SGD update. Here decoding runs once
+    per rollout, and :meth:`batch` assembles a minibatch. Each sample's places, adjacency
+    entries and edges are one contiguous run in the rollout's numbering, so assembly is a
+    few gathers of index ranges and an offset shift. The result equals what
+    :func:`decode_observation` gives for the same samples, field by field
+    (``tests/test_rollout_decode.py``).
+
+    Parameters
+    ----------
+    obs : dict of torch.Tensor
+        The padded observation keys, each with the rollout's samples on axis 0 (CPU).
+    chunk : int
+        Samples decoded per call of :func:`decode_observation` (bounds the temporaries).
+    """
+
+    def __init__(self, obs: dict[str, th.Tensor], chunk: int = 1024) -> None:
+        if not isinstance(chunk, int) or chunk < 1:
+            raise ValueError(f"chunk must be a positive integer, got {chunk!r}")
+        num_samples = len(obs["x"])
+        pieces: dict[str, list[th.Tensor]] = {}
+        places_before = entries_before = 0
+        for start in range(0, num_samples, chunk):
+            data = decode_observation({k: v[start : start + chunk] for k, v in obs.items()})
+            adjacency = data[PLACE_TO_PLACE].adjacency
+            edges = data[PLACE_TO_PLACE].edge_index
+            decoded = {
+                "place_x": data[PLACE].x,
+                "abstract_x": data[ABSTRACT].x,
+                "counts": data.place_segments.counts,
+                "crow": adjacency.crow_indices()[:-1] + entries_before,
+                "cols": adjacency.col_indices() + places_before,
+                "values": adjacency.values(),
+                "sources": edges[0] + places_before,
+                "targets": edges[1] + places_before,
+                "edge_counts": th.bincount(
+                    data[PLACE].batch.index_select(0, edges[0]), minlength=data.num_graphs
+                ),
+                "neighbors": data.neighbor_index + places_before,
+                "has_neighbor": data.neighbor_mask,
+                "action_mask": data.action_mask,
+            }
+            for key, value in decoded.items():
+                pieces.setdefault(key, []).append(value)
+            places_before += data[PLACE].num_nodes
+            entries_before += adjacency.values().numel()
+        parts = {key: th.cat(value) for key, value in pieces.items()}
+        self.num_samples = num_samples
+        self.place_x, self.abstract_x = parts["place_x"], parts["abstract_x"]
+        self.counts = parts["counts"]
+        self.place_ptr = th.cumsum(self.counts, 0) - self.counts
+        self.crow = th.cat([parts["crow"], th.tensor([entries_before])])
+        self.row_lengths = self.crow[1:] - self.crow[:-1]
+        self.cols, self.values = parts["cols"], parts["values"]
+        # Edge ends as 1-D tensors: a gather along dim 0 is several times faster on CPU
+        # than along the columns of a (2, E) tensor.
+        self.sources, self.targets = parts["sources"], parts["targets"]
+        self.edge_counts = parts["edge_counts"]
+        self.edge_ptr = th.cumsum(self.edge_counts, 0) - self.edge_counts
+        self.neighbors, self.has_neighbor = parts["neighbors"], parts["has_neighbor"]
+        self.action_mask = parts["action_mask"]
+
+    def batch(self, indices: th.Tensor, edges: bool = True) -> HeteroData:
+        """The ``HeteroData`` that :func:`decode_observation` gives for these samples.
+
+        Parameters
+        ----------
+        indices : torch.Tensor
+            Rollout sample indices, in minibatch order.
+        edges : bool
+            Include the place-place edge list (``edge_index``). Only the GCN ablation and
+            the PyG reference paths read it; the adjacency is always there.
+        """
+        indices = th.as_tensor(indices, dtype=th.long).reshape(-1)
+        if len(indices) and (int(indices.min()) < 0 or int(indices.max()) >= self.num_samples):
+            raise ValueError(
+                f"indices must lie in [0, {self.num_samples}), got {indices.min().item()} "
+                f"to {indices.max().item()}"
+            )
+        batch_size = len(indices)
+        counts = self.counts.index_select(0, indices)
+        starts = self.place_ptr.index_select(0, indices)
+        places = _ranges(starts, counts)
+        shift = starts - (th.cumsum(counts, 0) - counts)  # rollout numbering - batch numbering
+        place_batch = th.repeat_interleave(th.arange(batch_size), counts, output_size=len(places))
+
+        entry_starts = self.crow.index_select(0, starts)
+        entry_counts = self.crow.index_select(0, starts + counts) - entry_starts
+        entries = _ranges(entry_starts, entry_counts)
+        crow = th.zeros(len(places) + 1, dtype=th.long)
+        th.cumsum(self.row_lengths.index_select(0, places), 0, out=crow[1:])
+        cols = self.cols.index_select(0, entries) - th.repeat_interleave(
+            shift, entry_counts, output_size=len(entries)
+        )
+        adjacency = csr_tensor(
+            crow, cols, self.values.index_select(0, entries), (len(places), len(places))
+        )
+        place_edges = None
+        if edges:
+            edge_counts = self.edge_counts.index_select(0, indices)
+            edge_ids = _ranges(self.edge_ptr.index_select(0, indices), edge_counts)
+            edge_shift = th.repeat_interleave(shift, edge_counts, output_size=len(edge_ids))
+            place_edges = th.stack(
+                [end.index_select(0, edge_ids) - edge_shift for end in (self.sources, self.targets)]
+            )
+        has_neighbor = self.has_neighbor.index_select(0, indices)
+        neighbor_index = self.neighbors.index_select(0, indices) - shift.view(-1, 1)
+        return _assemble(
+            place_x=self.place_x.index_select(0, places),
+            abstract_x=self.abstract_x.index_select(0, indices),
+            place_batch=place_batch,
+            place_edges=place_edges,
+            adjacency=adjacency,
+            neighbor_index=neighbor_index.masked_fill(~has_neighbor, 0),
+            has_neighbor=has_neighbor,
+            action_mask=self.action_mask.index_select(0, indices),
+            segments=PlaceSegments(place_batch, batch_size, counts=counts),
+        )
+
+
+#: The observation key under which :class:`RolloutSamples` replace a padded minibatch.
+ROLLOUT_SAMPLES = "rollout_samples"
+
+
+class RolloutSamples:
+    """A minibatch as rollout sample indices into a :class:`DecodedRollout`.
+
+    What :class:`~sb3_satgraph.training.buffers.GraphRolloutBuffer` hands to the policy
+    (``{ROLLOUT_SAMPLES: RolloutSamples(...)}``) instead of padded observation arrays;
+    the policy assembles the graph it needs from it.
+    """
+
+    def __init__(self, rollout: DecodedRollout, indices: th.Tensor) -> None:
+        self.rollout = rollout
+        self.indices = th.as_tensor(indices, dtype=th.long).reshape(-1)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def graph(self, edges: bool = True) -> HeteroData:
+        """The decoded minibatch (see :meth:`DecodedRollout.batch`)."""
+        return self.rollout.batch(self.indices, edges=edges)

@@ -28,7 +28,12 @@ from sb3_satgraph.envs.observation import (
     feature_columns,
     parse_channels,
 )
-from sb3_satgraph.policies.decode import GraphCache, decode_observation
+from sb3_satgraph.policies.decode import (
+    ROLLOUT_SAMPLES,
+    GraphCache,
+    RolloutSamples,
+    decode_observation,
+)
 from sb3_satgraph.policies.networks import SATGraphNetwork
 from sb3_satgraph.world.graph import Action
 
@@ -92,13 +97,24 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         #: minibatches would only miss, so it decodes without.
         self.graph_cache = GraphCache()
 
-    def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
-        if self.max_target_xi is not None:
-            x = observations["x"].clone()  # the caller's tensors stay as they are
-            x[..., TARGET_XI].clamp_(max=self.max_target_xi)
-            observations = {**observations, "x": x}
-        cache = None if self.training else self.graph_cache
-        logits, critic = self.network(decode_observation(observations, cache))
+    def forward(self, observations: dict[str, Any]) -> th.Tensor:
+        """``observations``: padded observation tensors, or ``{ROLLOUT_SAMPLES: samples}``
+        (:class:`~sb3_satgraph.policies.decode.RolloutSamples`, from
+        :class:`~sb3_satgraph.training.buffers.GraphRolloutBuffer`)."""
+        samples = observations.get(ROLLOUT_SAMPLES)
+        if samples is not None:
+            data = samples.graph(edges=self.network.gnn == "gcn")
+            if self.max_target_xi is not None:  # the assembled rows are fresh copies
+                for rows in (data["place"].x, data["abstract"].x):
+                    rows[:, TARGET_XI].clamp_(max=self.max_target_xi)
+        else:
+            if self.max_target_xi is not None:
+                x = observations["x"].clone()  # the caller's tensors stay as they are
+                x[..., TARGET_XI].clamp_(max=self.max_target_xi)
+                observations = {**observations, "x": x}
+            cache = None if self.training else self.graph_cache
+            data = decode_observation(observations, cache)
+        logits, critic = self.network(data)
         return th.cat([logits, critic], dim=1)
 
 
@@ -162,6 +178,15 @@ class _GraphPolicyMixin:
         kwargs["features_extractor_class"] = SATGraphExtractor
         kwargs["features_extractor_kwargs"] = features_kwargs
         return kwargs
+
+    def extract_features(self, obs: Any, features_extractor: Any = None) -> Any:
+        # A minibatch of GraphRolloutBuffer is already decoded: SB3's preprocess_obs (which
+        # expects one tensor per observation key) is skipped for it.
+        if not (isinstance(obs, dict) and isinstance(obs.get(ROLLOUT_SAMPLES), RolloutSamples)):
+            return super().extract_features(obs, features_extractor)
+        if self.share_features_extractor:
+            return (features_extractor or self.features_extractor)(obs)
+        return self.pi_features_extractor(obs), self.vf_features_extractor(obs)
 
     def _build_mlp_extractor(self) -> None:
         self.mlp_extractor = LatentSplit(self.features_extractor.network.hidden_dim)

@@ -54,15 +54,20 @@ class PlaceSegments:
         ``(N,)`` sample of each place, non-decreasing (each sample's places contiguous).
     num_graphs : int
         Number of samples ``B``.
+    counts : torch.Tensor, optional
+        ``(B,)`` places per sample, when the caller built ``batch`` from them (then
+        ``batch`` is sorted by construction and is not checked).
     """
 
-    def __init__(self, batch: th.Tensor, num_graphs: int) -> None:
-        if len(batch) > 1 and not bool((batch[1:] >= batch[:-1]).all()):
-            raise ValueError("batch must be sorted: every sample's places contiguous")
+    def __init__(self, batch: th.Tensor, num_graphs: int, counts: th.Tensor | None = None) -> None:
+        if counts is None:
+            if len(batch) > 1 and not bool((batch[1:] >= batch[:-1]).all()):
+                raise ValueError("batch must be sorted: every sample's places contiguous")
+            counts = th.bincount(batch, minlength=num_graphs)
         num_places = len(batch)
         self.batch = batch
         self.num_graphs = num_graphs
-        self.counts = th.bincount(batch, minlength=num_graphs)
+        self.counts = counts
         self.ptr = th.zeros(num_graphs + 1, dtype=th.long, device=batch.device)
         th.cumsum(self.counts, 0, out=self.ptr[1:])
         self.rows = th.arange(num_places, device=batch.device)

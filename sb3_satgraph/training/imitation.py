@@ -135,6 +135,7 @@ def make_student(config: ImitationConfig, env: gym.Env, **ppo_kwargs: Any):
     from stable_baselines3 import PPO
 
     from sb3_satgraph.policies import SATGraphPolicy
+    from sb3_satgraph.training.buffers import GraphRolloutBuffer
 
     return PPO(
         SATGraphPolicy,
@@ -143,7 +144,7 @@ def make_student(config: ImitationConfig, env: gym.Env, **ppo_kwargs: Any):
         gamma=config.gamma,
         seed=config.seed,
         device="cpu",
-        **ppo_kwargs,
+        **{"rollout_buffer_class": GraphRolloutBuffer, **ppo_kwargs},
     )
 
 

@@ -20,6 +20,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_satgraph.envs.observation import NUM_NODE_FEATURES
 from sb3_satgraph.envs.vec_env import TeamVecEnv
+from sb3_satgraph.training.buffers import GraphRolloutBuffer
 
 #: Where the team column sits in ``x``: right after the thesis's six columns.
 TEAM_COLUMN = NUM_NODE_FEATURES
@@ -88,6 +89,7 @@ def team_model_from_single(
     model = PPO(
         type(single.policy),
         venv,
+        rollout_buffer_class=GraphRolloutBuffer,
         gamma=single.gamma,
         policy_kwargs=policy_kwargs,
         seed=seed,

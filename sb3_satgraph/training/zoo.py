@@ -115,6 +115,7 @@ def register_with_zoo() -> None:
     from sb3_satgraph.policies import MaskableSATGraphPolicy, SATGraphPolicy
 
     ALGOS.setdefault("ppo_mask", MaskablePPO)
+    _resolve_rollout_buffer_class()
     for algo in (PPO, A2C):
         algo.policy_aliases["SATGraphPolicy"] = SATGraphPolicy
     MaskablePPO.policy_aliases["SATGraphPolicy"] = MaskableSATGraphPolicy
@@ -122,6 +123,27 @@ def register_with_zoo() -> None:
     for algo_name in ("ppo", "ppo_mask"):
         hyperparams_opt.HYPERPARAMS_SAMPLER[algo_name] = _sample_graph_ppo_params
         hyperparams_opt.HYPERPARAMS_CONVERTER[algo_name] = _convert_graph_ppo_params
+
+
+def _resolve_rollout_buffer_class() -> None:
+    """Let a config name its ``rollout_buffer_class`` by import path, as it names its
+    ``callback``: rl-zoo3 evaluates ``replay_buffer_class`` strings but passes a
+    ``rollout_buffer_class`` string on to the algorithm unchanged."""
+    from rl_zoo3.exp_manager import ExperimentManager
+    from rl_zoo3.utils import get_class_by_name
+
+    original = ExperimentManager._preprocess_hyperparams
+    if getattr(original, "_resolves_rollout_buffer_class", False):
+        return
+
+    def preprocess(self: Any, hyperparams: dict[str, Any]) -> Any:
+        name = hyperparams.get("rollout_buffer_class")
+        if isinstance(name, str):
+            hyperparams["rollout_buffer_class"] = get_class_by_name(name)
+        return original(self, hyperparams)
+
+    preprocess._resolves_rollout_buffer_class = True  # type: ignore[attr-defined]
+    ExperimentManager._preprocess_hyperparams = preprocess  # type: ignore[method-assign]
 
 
 def use_team_vec_env(env_id: str | None, vec_env: str | None = None) -> Callable[[], None]:

@@ -1,0 +1,83 @@
+"""A rollout buffer that decodes the rollout's graphs once, for PPO's many minibatches.
+
+PPO reads every rollout sample ``n_epochs`` times in random minibatches. SB3's
+``DictRolloutBuffer`` indexes the padded observation arrays for each minibatch, and the
+policy then decodes them into a graph. :class:`GraphRolloutBuffer` decodes the whole rollout
+once (:class:`~sb3_satgraph.policies.decode.DecodedRollout`) when the first minibatch is
+drawn. It hands the policy rollout indices instead of arrays, and the policy assembles
+each minibatch's graph from the decoded rollout. The minibatches, and so the updates, are
+the same as with ``DictRolloutBuffer``: SB3 draws the same permutation, and the graph
+equals the decoded arrays.
+
+Use it with :class:`~sb3_satgraph.policies.SATGraphPolicy`:
+``PPO(SATGraphPolicy, env, rollout_buffer_class=GraphRolloutBuffer)``. The zoo configs
+set it (``rollout_buffer_class``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import DictRolloutBuffer
+from stable_baselines3.common.type_aliases import DictRolloutBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_satgraph.envs.observation import OBSERVATION_KEYS
+from sb3_satgraph.policies.decode import ROLLOUT_SAMPLES, DecodedRollout, RolloutSamples
+
+
+class GraphRolloutBuffer(DictRolloutBuffer):
+    """``DictRolloutBuffer`` whose minibatches are rollout indices into a decoded rollout.
+
+    Parameters are those of :class:`stable_baselines3.common.buffers.DictRolloutBuffer`;
+    ``observation_space`` must be a SATGraph env's padded graph ``Dict`` and ``device``
+    the CPU.
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        *args: Any,
+        **kwargs: Any,
+    ) -> None:
+        if not isinstance(observation_space, spaces.Dict) or set(observation_space.spaces) != set(
+            OBSERVATION_KEYS
+        ):
+            raise ValueError(
+                "GraphRolloutBuffer needs a SATGraph env's padded graph observation (keys "
+                f"{OBSERVATION_KEYS}), got {observation_space}; use SB3's DictRolloutBuffer "
+                "for other observations"
+            )
+        super().__init__(buffer_size, observation_space, action_space, device, *args, **kwargs)
+        if self.device.type != "cpu":
+            raise ValueError(
+                f"GraphRolloutBuffer decodes on the CPU; got device={self.device}. Train on "
+                "the CPU, or use SB3's DictRolloutBuffer"
+            )
+        self.decoded: DecodedRollout | None = None
+
+    def reset(self) -> None:
+        super().reset()
+        self.decoded = None
+
+    def _get_samples(
+        self, batch_inds: np.ndarray, env: VecNormalize | None = None
+    ) -> DictRolloutBufferSamples:
+        if self.decoded is None:  # the first minibatch of this rollout, after flattening
+            self.decoded = DecodedRollout(
+                {key: th.as_tensor(value) for key, value in self.observations.items()}
+            )
+        return DictRolloutBufferSamples(
+            observations={ROLLOUT_SAMPLES: RolloutSamples(self.decoded, th.as_tensor(batch_inds))},
+            actions=self.to_torch(self.actions[batch_inds].astype(np.float32, copy=False)),
+            old_values=self.to_torch(self.values[batch_inds].flatten()),
+            old_log_prob=self.to_torch(self.log_probs[batch_inds].flatten()),
+            advantages=self.to_torch(self.advantages[batch_inds].flatten()),
+            returns=self.to_torch(self.returns[batch_inds].flatten()),
+        )

@@ -1,0 +1,135 @@
+"""A rollout decoded once (``DecodedRollout``, ``GraphRolloutBuffer``) gives what decoding
+each minibatch gives: the same graphs field by field, the same features, the same PPO run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_satgraph.envs import SATGraphEnv
+from sb3_satgraph.envs.observation import EXTRA_CHANNELS, TARGET_XI
+from sb3_satgraph.policies import SATGraphPolicy, decode_observation
+from sb3_satgraph.policies.decode import ROLLOUT_SAMPLES, DecodedRollout, RolloutSamples
+from sb3_satgraph.training.buffers import GraphRolloutBuffer
+
+from .conftest import random_valid_action
+
+
+def _observations(n: int = 40, seed: int = 3, **options) -> dict[str, th.Tensor]:
+    """``n`` observations of random walks, over several episodes (so several graphs)."""
+    env = SATGraphEnv(grid_size=9, obstacles="cluttered", max_steps=12, **options)
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    rows = []
+    for _ in range(n):
+        rows.append(obs)
+        obs, _, terminated, truncated, _ = env.step(random_valid_action(obs["action_mask"], rng))
+        if terminated or truncated:
+            obs, _ = env.reset()
+    return {k: th.as_tensor(np.stack([r[k] for r in rows])) for k in rows[0]}
+
+
+def _assert_same_graph(got, want, edges: bool = True) -> None:
+    for node_type in ("place", "abstract"):
+        th.testing.assert_close(got[node_type].x, want[node_type].x, rtol=0, atol=0)
+    assert th.equal(got["place"].batch, want["place"].batch)
+    assert th.equal(got["neighbor"].place_index, want["neighbor"].place_index)
+    for edge_type in want.edge_types:
+        if edge_type == ("place", "adjacent", "place") and not edges:
+            assert "edge_index" not in got[edge_type]
+            continue
+        assert th.equal(got[edge_type].edge_index, want[edge_type].edge_index), edge_type
+    a, b = got["place", "adjacent", "place"].adjacency, want["place", "adjacent", "place"].adjacency
+    assert th.equal(a.crow_indices(), b.crow_indices())
+    assert th.equal(a.col_indices(), b.col_indices())
+    assert th.equal(a.values(), b.values())
+    for key in ("neighbor_index", "neighbor_mask", "action_mask"):
+        assert th.equal(got[key], want[key]), key
+    assert got.num_graphs == want.num_graphs
+    assert th.equal(got.place_segments.counts, want.place_segments.counts)
+    assert th.equal(got.place_segments.ptr, want.place_segments.ptr)
+
+
+@pytest.mark.parametrize("chunk", [7, 1024])
+def test_minibatches_equal_decoding_them(chunk):
+    obs = _observations()
+    rollout = DecodedRollout(obs, chunk=chunk)  # 7: samples decoded in several chunks
+    rng = np.random.default_rng(0)
+    for indices in (rng.permutation(40)[:16], np.array([5, 5, 0, 39]), np.arange(40)):
+        indices = th.as_tensor(indices)
+        want = decode_observation({k: v[indices] for k, v in obs.items()})
+        _assert_same_graph(rollout.batch(indices), want)
+        _assert_same_graph(rollout.batch(indices, edges=False), want, edges=False)
+
+
+def test_indices_outside_the_rollout_are_refused():
+    rollout = DecodedRollout(_observations(n=5))
+    with pytest.raises(ValueError, match=r"indices must lie in \[0, 5\)"):
+        rollout.batch(th.tensor([0, 5]))
+    with pytest.raises(ValueError, match="chunk must be a positive integer"):
+        DecodedRollout(_observations(n=5), chunk=0)
+
+
+@pytest.mark.parametrize("gnn", ["hetero", "gcn"])
+def test_features_from_rollout_samples_equal_those_from_arrays(gnn):
+    options = dict(observation_channels=list(EXTRA_CHANNELS))
+    obs = _observations(**options)
+    limit = float(obs["x"][..., TARGET_XI].max()) / 2
+    assert limit > 0
+    env = SATGraphEnv(grid_size=9, obstacles="cluttered", **options)
+    policy = SATGraphPolicy(
+        env.observation_space,
+        env.action_space,
+        lambda _: 1e-3,
+        gnn=gnn,
+        hidden_dim=16,
+        observation_channels=EXTRA_CHANNELS,
+        abstract_input="pooled",
+        max_target_xi=limit,  # clamped on both paths
+    )
+    policy.set_training_mode(True)
+    indices = th.cat([th.arange(39, -1, -1), th.tensor([17])])  # every sample, one twice
+    actions = th.as_tensor(np.random.default_rng(1).integers(4, size=len(indices)))
+    rollout = DecodedRollout(obs)
+    samples = {ROLLOUT_SAMPLES: RolloutSamples(rollout, indices)}
+    arrays = {k: v[indices] for k, v in obs.items()}
+    for got, want in zip(
+        policy.evaluate_actions(samples, actions),
+        policy.evaluate_actions(arrays, actions),
+        strict=True,
+    ):
+        th.testing.assert_close(got, want, rtol=0, atol=0)
+    # The decoded rollout's own rows are not clamped in place (the next epoch reads them).
+    assert float(rollout.place_x[:, TARGET_XI].max()) == 2 * limit
+
+
+def _ppo_parameters(rollout_buffer_class) -> th.Tensor:
+    env = make_vec_env("SATGraph-SAT-v0", n_envs=2, seed=0, env_kwargs=dict(grid_size=9))
+    model = PPO(
+        SATGraphPolicy,
+        env,
+        n_steps=32,
+        batch_size=16,
+        n_epochs=2,
+        seed=0,
+        device="cpu",
+        rollout_buffer_class=rollout_buffer_class,
+        policy_kwargs=dict(hidden_dim=16),
+    )
+    model.learn(128)
+    return th.nn.utils.parameters_to_vector(model.policy.parameters()).detach()
+
+
+def test_ppo_with_the_graph_buffer_is_the_same_run():
+    assert th.equal(_ppo_parameters(GraphRolloutBuffer), _ppo_parameters(None))
+
+
+def test_the_graph_buffer_refuses_other_observations():
+    space = spaces.Dict({"x": spaces.Box(0, 1, (3,))})
+    with pytest.raises(ValueError, match="GraphRolloutBuffer needs a SATGraph env"):
+        GraphRolloutBuffer(8, space, spaces.Discrete(4), device="cpu")
