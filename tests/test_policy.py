@@ -24,20 +24,7 @@ from sb3_satgraph.policies import (
 from sb3_satgraph.policies.decode import ABSTRACT, PLACE, PLACE_TO_PLACE
 from sb3_satgraph.policies.sparse import gcn_adjacency, symmetric_spmm
 
-from .conftest import random_valid_action
-
-
-def _observations(n, seed=0, **options):
-    env = SATGraphEnv(**options)
-    rng = np.random.default_rng(seed)
-    obs, _ = env.reset(seed=seed)
-    out = []
-    for _ in range(n):
-        out.append(obs)
-        obs, _, term, trunc, _ = env.step(random_valid_action(obs["action_mask"], rng))
-        if term or trunc:
-            obs, _ = env.reset()
-    return env, out
+from .conftest import random_walk_observations as _observations
 
 
 def _batch(observations):

@@ -17,20 +17,14 @@ from sb3_satgraph.policies import SATGraphPolicy, decode_observation
 from sb3_satgraph.policies.decode import ROLLOUT_SAMPLES, DecodedRollout, RolloutSamples
 from sb3_satgraph.training.buffers import GraphRolloutBuffer
 
-from .conftest import random_valid_action
+from .conftest import random_walk_observations
 
 
 def _observations(n: int = 40, seed: int = 3, **options) -> dict[str, th.Tensor]:
     """``n`` observations of random walks, over several episodes (so several graphs)."""
-    env = SATGraphEnv(grid_size=9, obstacles="cluttered", max_steps=12, **options)
-    rng = np.random.default_rng(seed)
-    obs, _ = env.reset(seed=seed)
-    rows = []
-    for _ in range(n):
-        rows.append(obs)
-        obs, _, terminated, truncated, _ = env.step(random_valid_action(obs["action_mask"], rng))
-        if terminated or truncated:
-            obs, _ = env.reset()
+    _, rows = random_walk_observations(
+        n, seed, grid_size=9, obstacles="cluttered", max_steps=12, **options
+    )
     return {k: th.as_tensor(np.stack([r[k] for r in rows])) for k in rows[0]}
 
 

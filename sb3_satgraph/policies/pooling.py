@@ -237,10 +237,14 @@ class PlaceReadouts(th.autograd.Function):
         )
 
 
-def _query_rows(gat, query: th.Tensor) -> th.Tensor:
-    """``W_r q + b_r + b_l``: everything of a score that depends on the sample only."""
+def _score_inputs(gat, query: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """``query_rows``, ``weight`` and ``att`` of :func:`_attention_weights` from a
+    ``GATv2Conv``; ``query_rows = W_r q + b_r + b_l`` is all of a score that depends on the
+    sample alone."""
     query_rows = gat.lin_r(query)
-    return query_rows if gat.lin_l.bias is None else query_rows + gat.lin_l.bias
+    if gat.lin_l.bias is not None:
+        query_rows = query_rows + gat.lin_l.bias
+    return query_rows, gat.lin_l.weight, gat.att.view(-1)
 
 
 def _messages(gat, pooled: th.Tensor, segments: PlaceSegments) -> th.Tensor:
@@ -280,14 +284,7 @@ def place_readouts(
         The places' samples.
     """
     pooled, row_values, mean = PlaceReadouts.apply(
-        places,
-        _query_rows(gat, query),
-        gat.lin_l.weight,
-        gat.att.view(-1),
-        segments,
-        gat.negative_slope,
-        adjacency,
-        rows,
+        places, *_score_inputs(gat, query), segments, gat.negative_slope, adjacency, rows
     )
     return _messages(gat, pooled, segments), row_values, mean
 
@@ -297,12 +294,5 @@ def place_attention_pool(gat, places: th.Tensor, query: th.Tensor, segments: Pla
     nothing else)."""
     if th.is_grad_enabled() and places.requires_grad:
         raise ValueError("place_attention_pool takes no gradients; use place_readouts")
-    activated, alpha = _attention_weights(
-        places,
-        _query_rows(gat, query),
-        gat.lin_l.weight,
-        gat.att.view(-1),
-        segments,
-        gat.negative_slope,
-    )
+    _, alpha = _attention_weights(places, *_score_inputs(gat, query), segments, gat.negative_slope)
     return _messages(gat, segments.weighted_sum(alpha, places), segments)
