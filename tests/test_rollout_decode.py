@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import PPO
+from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_satgraph.envs import SATGraphEnv
@@ -102,25 +102,31 @@ def test_features_from_rollout_samples_equal_those_from_arrays(gnn):
     assert float(rollout.place_x[:, TARGET_XI].max()) == 2 * limit
 
 
-def _ppo_parameters(rollout_buffer_class) -> th.Tensor:
+def _trained_parameters(algo, rollout_buffer_class) -> tuple[th.Tensor, th.Tensor]:
+    """The policy's parameters before and after a short run."""
     env = make_vec_env("SATGraph-SAT-v0", n_envs=2, seed=0, env_kwargs=dict(grid_size=9))
-    model = PPO(
+    options = dict(batch_size=16, n_epochs=2) if algo is PPO else {}
+    model = algo(
         SATGraphPolicy,
         env,
         n_steps=32,
-        batch_size=16,
-        n_epochs=2,
         seed=0,
         device="cpu",
         rollout_buffer_class=rollout_buffer_class,
         policy_kwargs=dict(hidden_dim=16),
+        **options,
     )
+    before = th.nn.utils.parameters_to_vector(model.policy.parameters()).detach().clone()
     model.learn(128)
-    return th.nn.utils.parameters_to_vector(model.policy.parameters()).detach()
+    return before, th.nn.utils.parameters_to_vector(model.policy.parameters()).detach()
 
 
-def test_ppo_with_the_graph_buffer_is_the_same_run():
-    assert th.equal(_ppo_parameters(GraphRolloutBuffer), _ppo_parameters(None))
+@pytest.mark.parametrize("algo", [PPO, A2C])
+def test_training_with_the_graph_buffer_is_the_same_run(algo):
+    before, graph = _trained_parameters(algo, GraphRolloutBuffer)
+    _, arrays = _trained_parameters(algo, None)
+    assert not th.equal(graph, before)  # the updates happened
+    assert th.equal(graph, arrays)
 
 
 def test_the_graph_buffer_refuses_other_observations():
