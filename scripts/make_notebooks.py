@@ -129,9 +129,11 @@ print(decode_observation(batch))"""),
     nbf.v4.new_code_cell("""\
 from stable_baselines3 import PPO
 from sb3_satgraph.policies import SATGraphPolicy
+from sb3_satgraph.training.buffers import GraphRolloutBuffer  # decodes each rollout once
 
 train_env = gym.make("SATGraph-SAT-v0", grid_size=9, max_steps=100, reward_scale=0.1)
 model = PPO(SATGraphPolicy, train_env, n_steps=256, batch_size=64, n_epochs=4, seed=0,
+            rollout_buffer_class=GraphRolloutBuffer,
             policy_kwargs=dict(gnn="hetero", hidden_dim=32), verbose=0)
 model.learn(512 if QUICK else 20_000, progress_bar=not QUICK)"""),
     nbf.v4.new_code_cell("""\
