@@ -8,14 +8,15 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from sb3_contrib import MaskablePPO
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_satgraph.envs import SATGraphEnv
 from sb3_satgraph.envs.observation import EXTRA_CHANNELS, TARGET_XI
-from sb3_satgraph.policies import SATGraphPolicy, decode_observation
+from sb3_satgraph.policies import MaskableSATGraphPolicy, SATGraphPolicy, decode_observation
 from sb3_satgraph.policies.decode import ROLLOUT_SAMPLES, DecodedRollout, RolloutSamples
-from sb3_satgraph.training.buffers import GraphRolloutBuffer
+from sb3_satgraph.training.buffers import GraphRolloutBuffer, MaskableGraphRolloutBuffer
 
 from .conftest import random_walk_observations
 
@@ -105,9 +106,9 @@ def test_features_from_rollout_samples_equal_those_from_arrays(gnn):
 def _trained_parameters(algo, rollout_buffer_class) -> tuple[th.Tensor, th.Tensor]:
     """The policy's parameters before and after a short run."""
     env = make_vec_env("SATGraph-SAT-v0", n_envs=2, seed=0, env_kwargs=dict(grid_size=9))
-    options = dict(batch_size=16, n_epochs=2) if algo is PPO else {}
+    options = dict(batch_size=16, n_epochs=2) if algo is not A2C else {}
     model = algo(
-        SATGraphPolicy,
+        MaskableSATGraphPolicy if algo is MaskablePPO else SATGraphPolicy,
         env,
         n_steps=32,
         seed=0,
@@ -121,15 +122,17 @@ def _trained_parameters(algo, rollout_buffer_class) -> tuple[th.Tensor, th.Tenso
     return before, th.nn.utils.parameters_to_vector(model.policy.parameters()).detach()
 
 
-@pytest.mark.parametrize("algo", [PPO, A2C])
+@pytest.mark.parametrize("algo", [PPO, A2C, MaskablePPO])
 def test_training_with_the_graph_buffer_is_the_same_run(algo):
-    before, graph = _trained_parameters(algo, GraphRolloutBuffer)
+    buffer = MaskableGraphRolloutBuffer if algo is MaskablePPO else GraphRolloutBuffer
+    before, graph = _trained_parameters(algo, buffer)
     _, arrays = _trained_parameters(algo, None)
     assert not th.equal(graph, before)  # the updates happened
     assert th.equal(graph, arrays)
 
 
-def test_the_graph_buffer_refuses_other_observations():
+@pytest.mark.parametrize("buffer", [GraphRolloutBuffer, MaskableGraphRolloutBuffer])
+def test_the_graph_buffers_refuse_other_observations(buffer):
     space = spaces.Dict({"x": spaces.Box(0, 1, (3,))})
-    with pytest.raises(ValueError, match="GraphRolloutBuffer needs a SATGraph env"):
-        GraphRolloutBuffer(8, space, spaces.Discrete(4), device="cpu")
+    with pytest.raises(ValueError, match=f"{buffer.__name__} needs a SATGraph env"):
+        buffer(8, space, spaces.Discrete(4), device="cpu")

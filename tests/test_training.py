@@ -198,3 +198,17 @@ def test_extra_training_seeds_match_their_base_model():
         assert ("selection" in meta) == ("selection" in ref), name  # the same recipe
         for key in ("w_search", "w_track"):
             assert meta.get(key, 1.0) == ref.get(key, 1.0), (name, key)
+
+
+@pytest.mark.parametrize("conf", ["ppo", "ppo_mask", "ppo_finetune"])
+def test_every_zoo_config_names_the_graph_buffer_of_its_algorithm(conf):
+    import yaml
+    from rl_zoo3.utils import get_class_by_name
+
+    from sb3_satgraph.training.buffers import GraphRolloutBuffer, MaskableGraphRolloutBuffer
+
+    wanted = MaskableGraphRolloutBuffer if conf == "ppo_mask" else GraphRolloutBuffer
+    entries = yaml.safe_load(default_config(conf).read_text())
+    assert entries
+    for env_id, hyperparams in entries.items():
+        assert get_class_by_name(hyperparams["rollout_buffer_class"]) is wanted, env_id

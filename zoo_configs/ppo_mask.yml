@@ -27,6 +27,8 @@ SATGraph-v0:
   # Episode statistics of `info` in the monitor CSV and in TensorBoard.
   monitor_kwargs: "dict(info_keywords=('search_entropy', 'track_entropy', 'n_discovered', 'num_targets'))"
   callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
+  # Decodes each rollout's graphs once, not once per epoch and minibatch (same updates).
+  rollout_buffer_class: sb3_satgraph.training.buffers.MaskableGraphRolloutBuffer
   env_kwargs:
     reward_scale: 0.1
 
@@ -54,6 +56,8 @@ SATGraph-Search-v0:
   # Episode statistics of `info` in the monitor CSV and in TensorBoard.
   monitor_kwargs: "dict(info_keywords=('search_entropy', 'track_entropy', 'n_discovered', 'num_targets'))"
   callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
+  # Decodes each rollout's graphs once, not once per epoch and minibatch (same updates).
+  rollout_buffer_class: sb3_satgraph.training.buffers.MaskableGraphRolloutBuffer
   env_kwargs:
     reward_scale: 0.1
 
@@ -81,6 +85,8 @@ SATGraph-Track-v0:
   # Episode statistics of `info` in the monitor CSV and in TensorBoard.
   monitor_kwargs: "dict(info_keywords=('search_entropy', 'track_entropy', 'n_discovered', 'num_targets'))"
   callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
+  # Decodes each rollout's graphs once, not once per epoch and minibatch (same updates).
+  rollout_buffer_class: sb3_satgraph.training.buffers.MaskableGraphRolloutBuffer
   env_kwargs:
     reward_scale: 0.1
 
@@ -108,6 +114,8 @@ SATGraph-SAT-v0:
   # Episode statistics of `info` in the monitor CSV and in TensorBoard.
   monitor_kwargs: "dict(info_keywords=('search_entropy', 'track_entropy', 'n_discovered', 'num_targets'))"
   callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
+  # Decodes each rollout's graphs once, not once per epoch and minibatch (same updates).
+  rollout_buffer_class: sb3_satgraph.training.buffers.MaskableGraphRolloutBuffer
   env_kwargs:
     reward_scale: 0.1
 
@@ -136,6 +144,8 @@ SATGraph-Team-v0:
   # One monitor line per team episode (its return is every robot's).
   monitor_kwargs: "dict(info_keywords=('search_entropy', 'track_entropy', 'n_discovered', 'num_targets'))"
   callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
+  # Decodes each rollout's graphs once, not once per epoch and minibatch (same updates).
+  rollout_buffer_class: sb3_satgraph.training.buffers.MaskableGraphRolloutBuffer
   env_kwargs:
     reward_scale: 0.1
     num_robots: 2
