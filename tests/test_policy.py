@@ -150,6 +150,28 @@ def test_masked_directions_are_never_sampled():
     assert (log_prob < -1e6).all() and th.isfinite(entropy).all()
 
 
+def test_acting_in_inference_mode_leaves_gradients_possible_in_eval_mode():
+    """SB3's rollout call acts in inference mode (and fills the graph cache there) with the
+    same values as the plain no-grad path; a backward pass afterwards, still in eval mode,
+    works and reaches every network parameter."""
+    _, observations = _observations(4, grid_size=9, num_targets=3)
+    model = _ppo()
+    policy = model.policy
+    policy.set_training_mode(False)
+    tensors = obs_as_tensor(
+        {k: np.stack([o[k] for o in observations]) for k in observations[0]}, "cpu"
+    )
+    with th.no_grad():
+        actions, values, _ = policy(tensors)  # SB3's rollout call
+    assert actions.is_inference() and not th.is_inference_mode_enabled()
+    with th.no_grad():
+        plain_values = policy.predict_values(tensors)
+    th.testing.assert_close(values, plain_values, rtol=0, atol=0)
+    new_values, log_prob, _ = policy.evaluate_actions(tensors, actions.clone())
+    (log_prob.sum() + new_values.sum()).backward()  # would raise on cached inference tensors
+    assert all(p.grad is not None for p in policy.features_extractor.parameters())
+
+
 @pytest.mark.parametrize("gnn", GNN_TYPES)
 def test_gradients_reach_every_parameter_in_one_ppo_update(gnn):
     model = _ppo(gnn)
