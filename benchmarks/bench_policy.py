@@ -32,10 +32,23 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_satgraph  # noqa: F401
-from sb3_satgraph.cli import restart_with_tuned_allocator
 from sb3_satgraph.envs.observation import EXTRA_CHANNELS
 from sb3_satgraph.policies import GNN_TYPES, SATGraphPolicy
-from sb3_satgraph.training.buffers import GraphRolloutBuffer
+
+# An older sb3_satgraph on PYTHONPATH (``bench_commits.py`` timing a commit before these
+# existed) runs without them: the caller then sets GLIBC_TUNABLES itself.
+try:
+    from sb3_satgraph.cli import restart_with_tuned_allocator
+except ImportError:  # pragma: no cover - older package
+
+    def restart_with_tuned_allocator() -> None:
+        pass
+
+
+try:
+    from sb3_satgraph.training.buffers import GraphRolloutBuffer
+except ImportError:  # pragma: no cover - older package
+    GraphRolloutBuffer = None
 
 ENV_ID = "SATGraph-SAT-v0"
 
@@ -158,8 +171,8 @@ class TimedPPO(PPO):
 def bench_ppo(policy_class, gnn: str, hidden_dim: int, steps: int) -> tuple[float, dict]:
     """End-to-end env steps/s of a short PPO run, and its rollout / SGD seconds.
 
-    Our policy runs as the zoo configs train it, with ``GraphRolloutBuffer``; the plain
-    network with SB3's ``DictRolloutBuffer``.
+    Our policy runs as the zoo configs train it, with ``GraphRolloutBuffer`` (where the
+    package has it); the plain network with SB3's ``DictRolloutBuffer``.
     """
     env = make_vec_env(ENV_ID, n_envs=8, seed=0, env_kwargs=env_kwargs(True))
     model = TimedPPO(

@@ -1,0 +1,81 @@
+"""End-to-end PPO env steps/s of this tree against an earlier commit, pair by pair.
+
+Run: ``python benchmarks/bench_commits.py eac4b7c [--pairs 3]``.
+
+The commit is checked out into a temporary git worktree. Each pair then runs
+``bench_policy.py --ppo-only hetero`` twice, one run right after the other: once on
+this tree and once with the worktree's ``sb3_satgraph`` first on ``PYTHONPATH``. Both
+runs use this tree's benchmark script and the same allocator settings. The script prints
+each pair's env steps/s and ratio, then the median ratio. Consecutive pairs are the way
+to compare builds on a machine whose speed drifts by tens of percent within minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from sb3_satgraph.cli import ALLOCATOR_TUNABLES
+
+HERE = Path(__file__).resolve().parent
+RATE = re.compile(r"([\d,]+) env steps/s")
+
+
+def ppo_rate(env: dict[str, str]) -> float:
+    """Env steps/s of one ``bench_policy.py --ppo-only hetero`` run."""
+    done = subprocess.run(
+        [sys.executable, str(HERE / "bench_policy.py"), "--ppo-only", "hetero"],
+        cwd=HERE,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    match = RATE.search(done.stdout)
+    if done.returncode != 0 or match is None:
+        raise RuntimeError(f"bench_policy.py failed:\n{done.stdout}\n{done.stderr[-3000:]}")
+    return float(match.group(1).replace(",", ""))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("commit", help="the commit to time against (e.g. eac4b7c)")
+    parser.add_argument("--pairs", type=int, default=3)
+    args = parser.parse_args()
+    if args.pairs < 1:
+        raise ValueError(f"--pairs must be at least 1, got {args.pairs}")
+    root = HERE.parent
+    base = {**os.environ, "GLIBC_TUNABLES": os.environ.get("GLIBC_TUNABLES", ALLOCATOR_TUNABLES)}
+    with tempfile.TemporaryDirectory() as folder:
+        worktree = Path(folder) / "before"
+        subprocess.run(
+            ["git", "-C", str(root), "worktree", "add", "--detach", str(worktree), args.commit],
+            check=True,
+            capture_output=True,
+        )
+        try:
+            before = {**base, "PYTHONPATH": str(worktree)}
+            ratios = []
+            for pair in range(1, args.pairs + 1):
+                ours, theirs = ppo_rate(base), ppo_rate(before)
+                ratios.append(ours / theirs)
+                print(
+                    f"pair {pair}: this tree {ours:,.0f}, {args.commit} {theirs:,.0f} env "
+                    f"steps/s: x{ratios[-1]:.2f}",
+                    flush=True,
+                )
+        finally:
+            subprocess.run(
+                ["git", "-C", str(root), "worktree", "remove", "--force", str(worktree)],
+                capture_output=True,
+            )
+    print(f"median of {len(ratios)} pairs: x{statistics.median(ratios):.2f}")
+
+
+if __name__ == "__main__":
+    main()
