@@ -392,9 +392,9 @@ def test_pooled_input_is_the_mean_of_the_place_rows():
     seen = {}
     encoder_forward = network.encoder.forward
 
-    def recording(data):
+    def recording(data, *args):
         seen["abstract"] = data[ABSTRACT].x.clone()
-        return encoder_forward(data)
+        return encoder_forward(data, *args)
 
     network.encoder.forward = recording
     obs, _ = env.reset(seed=1)

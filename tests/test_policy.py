@@ -22,7 +22,7 @@ from sb3_satgraph.policies import (
     decode_observation,
 )
 from sb3_satgraph.policies.decode import ABSTRACT, PLACE, PLACE_TO_PLACE
-from sb3_satgraph.policies.sparse import gcn_adjacency, symmetric_spmm
+from sb3_satgraph.policies.sparse import gcn_adjacency, spread_with_ones, symmetric_spmm
 
 from .conftest import random_walk_observations as _observations
 
@@ -113,6 +113,25 @@ def test_gcn_adjacency_matches_pyg_normalisation():
     reference = x.detach().clone().requires_grad_(True)
     (dense @ reference).pow(2).sum().backward()
     assert th.allclose(x.grad, reference.grad, atol=1e-5)
+
+
+def test_spread_with_ones_is_the_product_and_a_ones_column():
+    _, observations = _observations(2, grid_size=7, obstacles="cluttered", num_targets=1)
+    data = decode_observation(_batch(observations))
+    adjacency, n = data[PLACE_TO_PLACE].adjacency, data[PLACE].num_nodes
+    dense = adjacency.to_dense()
+    x = th.randn(n, 5)[:, ::2]  # a strided input
+    got = spread_with_ones(adjacency, x)
+    assert got.shape == (n, 4)
+    assert th.equal(got[:, 3], th.ones(n))
+    th.testing.assert_close(got[:, :3], dense @ x)
+    assert th.equal(got[:, :3], symmetric_spmm(adjacency, x.contiguous()))
+    # With a gradient wanted, autograd's path: the same numbers and the product's backward.
+    leaf = x.clone().requires_grad_(True)
+    with_grad = spread_with_ones(adjacency, leaf)
+    assert th.equal(with_grad.detach(), got)
+    with_grad[:, :3].sum().backward()
+    th.testing.assert_close(leaf.grad, dense.t() @ th.ones(n, 3))
 
 
 def _ppo(gnn="hetero", algo=PPO, policy=SATGraphPolicy, **env_options):

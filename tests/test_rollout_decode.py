@@ -103,6 +103,45 @@ def test_features_from_rollout_samples_equal_those_from_arrays(gnn):
     assert float(rollout.place_x[:, TARGET_XI].max()) == 2 * limit
 
 
+@pytest.mark.parametrize("gnn", ["hetero", "static_attention", "gcn"])
+def test_observation_terms_come_once_per_rollout(gnn):
+    """The network's observation-only terms (layer 1's ``[A x, 1]``, the pooled abstract
+    row) are computed once per rollout, chunk by chunk, and each minibatch carries exactly
+    the rows that decoding the minibatch itself would give."""
+    obs = _observations()
+    env = SATGraphEnv(grid_size=9, obstacles="cluttered")
+    policy = SATGraphPolicy(
+        env.observation_space,
+        env.action_space,
+        lambda _: 1e-3,
+        gnn=gnn,
+        hidden_dim=16,
+        abstract_input="pooled",
+    )
+    network = policy.features_extractor.network
+    rollout = DecodedRollout(obs, chunk=16)  # three chunks
+    calls = []
+
+    def compute(data):
+        calls.append(data.num_graphs)
+        return network.observation_terms(data)
+
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        indices = th.as_tensor(rng.choice(40, size=12))
+        got = rollout.batch(indices, terms=rollout.terms("key", compute)).observation_terms
+        places, samples = network.observation_terms(
+            decode_observation({k: v[indices] for k, v in obs.items()})
+        )
+        assert set(got) == set(places) | set(samples)
+        assert ("place_spread" in got) == (gnn != "gcn")
+        for name, value in {**places, **samples}.items():
+            assert th.equal(got[name], value), name
+    assert calls == [16, 16, 8]  # once per chunk, not once per minibatch
+    rollout.terms("other key", compute)
+    assert calls == [16, 16, 8, 16, 16, 8]
+
+
 def _trained_parameters(algo, rollout_buffer_class) -> tuple[th.Tensor, th.Tensor]:
     """The policy's parameters before and after a short run."""
     env = make_vec_env("SATGraph-SAT-v0", n_envs=2, seed=0, env_kwargs=dict(grid_size=9))

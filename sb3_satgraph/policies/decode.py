@@ -9,12 +9,17 @@ implies them (MODEL.md 7).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Hashable
+
 import torch as th
 from torch_geometric.data import HeteroData
 
 from sb3_satgraph.envs.observation import IS_ABSTRACT
 from sb3_satgraph.policies.pooling import PlaceSegments
 from sb3_satgraph.policies.sparse import csr_tensor, gcn_adjacency
+
+#: Per-place and per-sample tensors (:meth:`DecodedRollout.terms`).
+TermDicts = tuple[dict[str, th.Tensor], dict[str, th.Tensor]]
 
 PLACE = "place"
 #: The robot's neighbours (V_n of the thesis): a subset of the place nodes, whose
@@ -274,8 +279,39 @@ class DecodedRollout:
         self.edge_ptr = th.cumsum(self.edge_counts, 0) - self.edge_counts
         self.neighbors, self.has_neighbor = parts["neighbors"], parts["has_neighbor"]
         self.action_mask = parts["action_mask"]
+        self.chunk = chunk
+        self._terms: dict[Hashable, TermDicts] = {}
 
-    def batch(self, indices: th.Tensor, edges: bool = True) -> HeteroData:
+    def terms(
+        self, key: Hashable, compute: Callable[[HeteroData], TermDicts]
+    ) -> TermDicts:
+        """Per-place and per-sample tensors derived from the observations, computed once.
+
+        ``compute`` maps a decoded batch to two dicts of tensors, one row per place and one
+        row per sample (e.g. :meth:`~sb3_satgraph.policies.networks.SATGraphNetwork.observation_terms`);
+        it must not depend on anything that changes during training. It runs over the
+        rollout in chunks, once per ``key``, and :meth:`batch` gathers the minibatch's rows
+        into ``data.observation_terms``.
+        """
+        if key not in self._terms:
+            places: dict[str, list[th.Tensor]] = {}
+            samples: dict[str, list[th.Tensor]] = {}
+            for start in range(0, self.num_samples, self.chunk):
+                stop = min(start + self.chunk, self.num_samples)
+                per_place, per_sample = compute(self.batch(th.arange(start, stop), edges=False))
+                for name, value in per_place.items():
+                    places.setdefault(name, []).append(value)
+                for name, value in per_sample.items():
+                    samples.setdefault(name, []).append(value)
+            self._terms[key] = (
+                {name: th.cat(value) for name, value in places.items()},
+                {name: th.cat(value) for name, value in samples.items()},
+            )
+        return self._terms[key]
+
+    def batch(
+        self, indices: th.Tensor, edges: bool = True, terms: TermDicts | None = None
+    ) -> HeteroData:
         """The ``HeteroData`` that :func:`decode_observation` gives for these samples.
 
         Parameters
@@ -285,6 +321,9 @@ class DecodedRollout:
         edges : bool
             Include the place-place edge list (``edge_index``). Only the GCN ablation and
             the PyG reference paths read it; the adjacency is always there.
+        terms : tuple of dict, optional
+            What :meth:`terms` returned: their rows of these samples become
+            ``data.observation_terms`` (one dict).
         """
         indices = th.as_tensor(indices, dtype=th.long).reshape(-1)
         if len(indices) and (int(indices.min()) < 0 or int(indices.max()) >= self.num_samples):
@@ -320,7 +359,7 @@ class DecodedRollout:
             )
         has_neighbor = self.has_neighbor.index_select(0, indices)
         neighbor_index = self.neighbors.index_select(0, indices) - shift.view(-1, 1)
-        return _assemble(
+        data = _assemble(
             place_x=self.place_x.index_select(0, places),
             abstract_x=self.abstract_x.index_select(0, indices),
             place_batch=place_batch,
@@ -331,6 +370,13 @@ class DecodedRollout:
             action_mask=self.action_mask.index_select(0, indices),
             segments=PlaceSegments(place_batch, batch_size, counts=counts),
         )
+        if terms is not None:
+            per_place, per_sample = terms
+            data.observation_terms = {
+                **{name: value.index_select(0, places) for name, value in per_place.items()},
+                **{name: value.index_select(0, indices) for name, value in per_sample.items()},
+            }
+        return data
 
 
 #: The observation key under which :class:`RolloutSamples` replace a padded minibatch.
@@ -352,6 +398,6 @@ class RolloutSamples:
     def __len__(self) -> int:
         return len(self.indices)
 
-    def graph(self, edges: bool = True) -> HeteroData:
+    def graph(self, edges: bool = True, terms: TermDicts | None = None) -> HeteroData:
         """The decoded minibatch (see :meth:`DecodedRollout.batch`)."""
-        return self.rollout.batch(self.indices, edges=edges)
+        return self.rollout.batch(self.indices, edges=edges, terms=terms)

@@ -15,6 +15,9 @@ Each encoder has two paths that compute the same function from the same paramete
   - a GCN layer is ``(A h) W^T + b`` rather than ``A (h W^T) + b``: the product with the
     sparse ``A`` runs on the narrow input of layer 1 (6-9 columns, not 64), and the bias
     rides in the matrix product;
+  - layer 1's ``A x`` reads only the observation (:meth:`SATGraphNetwork.observation_terms`):
+    it is formed as ``[A x, 1]``, so the bias is a column of the weight, and a decoded
+    rollout forms it once for every epoch (``GraphRolloutBuffer``);
   - the last GCN layer is linear and only its rows at the robot's neighbours and its mean
     over the places are read, so ``W`` multiplies ``4 + 1`` rows per sample instead of
     every place (``mean(A h) W^T + b = mean((A h) W^T + b)``), and those ``A h`` rows and
@@ -50,7 +53,12 @@ from sb3_satgraph.policies.decode import (
     PLACE_TO_PLACE,
 )
 from sb3_satgraph.policies.pooling import PlaceSegments, place_attention_pool, place_readouts
-from sb3_satgraph.policies.sparse import SymmetricGCNConv, gcn_adjacency, symmetric_spmm
+from sb3_satgraph.policies.sparse import (
+    SymmetricGCNConv,
+    gcn_adjacency,
+    spread_with_ones,
+    symmetric_spmm,
+)
 
 GNN_TYPES = ("hetero", "gcn", "static_attention")
 #: What the abstract node starts from: ``"constant"`` is the observation's row
@@ -71,6 +79,17 @@ def _gcn_spread(adjacency: th.Tensor, h: th.Tensor) -> th.Tensor:
 def _gcn_linear(conv: GCNConv, spread: th.Tensor) -> th.Tensor:
     """``spread W^T + b`` with a ``GCNConv``'s weights: ``conv`` applied to ``A h``."""
     return F.linear(spread, conv.lin.weight, conv.bias)
+
+
+def _gcn_linear_with_ones(conv: GCNConv, spread_ones: th.Tensor) -> th.Tensor:
+    """``_gcn_linear`` of ``[A h, 1]`` (:func:`spread_with_ones`): the bias is the weight's
+    last column, so neither the forward's bias copy nor the backward's bias sum runs."""
+    weight = conv.lin.weight
+    if conv.bias is not None:
+        weight = th.cat([weight, conv.bias.view(-1, 1)], dim=1)
+    else:
+        weight = F.pad(weight, (0, 1))
+    return F.linear(spread_ones, weight)
 
 
 def _attention_output(gat: GATv2Conv, messages: th.Tensor, query: th.Tensor) -> th.Tensor:
@@ -208,8 +227,14 @@ class HeteroGraphEncoder(nn.Module):
                 self.layers.append(HeteroConv(convs, aggr="sum"))
             place_dim = hidden_dim
 
-    def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """Inputs of the heads: neighbours (B, 4, h), place mean (B, h), abstract (B, h)."""
+    def forward(
+        self, data: HeteroData, place_spread: th.Tensor | None = None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Inputs of the heads: neighbours (B, 4, h), place mean (B, h), abstract (B, h).
+
+        ``place_spread`` is layer 1's ``[A x, 1]`` (:meth:`SATGraphNetwork.observation_terms`)
+        where it was computed already; otherwise it is computed here.
+        """
         adjacency = data[PLACE_TO_PLACE].adjacency
         batch = data[PLACE].batch
         neighbors, neighbor_mask = data.neighbor_index, data.neighbor_mask
@@ -221,14 +246,23 @@ class HeteroGraphEncoder(nn.Module):
         neighbor_rows = _gather_rows(place, neighbors)
         for layer in self.layers[:-1]:
             gcn = layer.convs[PLACE_TO_PLACE]
-            spread = _gcn_spread(adjacency, place)
+            first = layer is self.layers[0]
+            if first:
+                # Layer 1's aggregation reads only the observation: [A x, 1], given or
+                # computed once, and the bias rides in the weight.
+                spread = place_spread if place_spread is not None else spread_with_ones(
+                    adjacency, place
+                )
+                linear = _gcn_linear_with_ones
+            else:
+                spread, linear = _gcn_spread(adjacency, place), _gcn_linear
             if NEIGHBOR_TO_ABSTRACT in layer.convs:
                 gat = layer.convs[NEIGHBOR_TO_ABSTRACT]
                 attended = _neighbour_attention(gat, neighbor_rows, neighbor_mask, abstract)
                 abstract = th.relu(attended)
-            if layer is self.layers[0]:
-                neighbor_rows = th.relu(_gcn_linear(gcn, _gather_rows(spread, neighbors)))
-            place = _gcn_linear(gcn, spread).relu_()  # in place: addmm keeps no output
+            if first:
+                neighbor_rows = th.relu(linear(gcn, _gather_rows(spread, neighbors)))
+            place = linear(gcn, spread).relu_()  # in place: addmm keeps no output
         # Layer 3: the abstract node attends to every place; of the GCN only the
         # neighbours' rows and the mean are read, computed from `place` directly.
         last = self.layers[-1]
@@ -298,8 +332,14 @@ class HomogeneousGCNEncoder(nn.Module):
         num_nodes = num_places + data[ABSTRACT].num_nodes
         return gcn_adjacency(edge_index, num_nodes), th.cat([data[PLACE].x, data[ABSTRACT].x])
 
-    def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """Inputs of the heads: neighbours (B, 4, h), place mean (B, h), abstract (B, h)."""
+    def forward(
+        self, data: HeteroData, place_spread: th.Tensor | None = None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Inputs of the heads: neighbours (B, 4, h), place mean (B, h), abstract (B, h).
+
+        ``place_spread`` is accepted for a uniform signature and ignored: this encoder's
+        adjacency also joins the abstract nodes.
+        """
         adjacency, h = self._adjacency(data)
         num_places = data[PLACE].num_nodes
         for depth, layer in enumerate(self.layers):
@@ -383,6 +423,33 @@ class SATGraphNetwork(nn.Module):
             pooled_input[:, IS_ABSTRACT] = 1.0
             data[ABSTRACT].x = pooled_input
 
+    def observation_terms(
+        self, data: HeteroData
+    ) -> tuple[dict[str, th.Tensor], dict[str, th.Tensor]]:
+        """What :meth:`forward` derives from the observation alone, per place and per sample.
+
+        None of it depends on the parameters, so
+        :class:`~sb3_satgraph.training.buffers.GraphRolloutBuffer` computes it once per
+        rollout (:meth:`~sb3_satgraph.policies.decode.DecodedRollout.terms`) instead of in
+        every epoch; ``forward`` reads it from ``data.observation_terms`` when it is there.
+
+        Returns
+        -------
+        tuple of dict
+            Per place: ``place_spread``, layer 1's ``[A x, 1]`` (not for the GCN ablation,
+            whose adjacency also joins the abstract nodes). Per sample: ``abstract_input``,
+            the pooled abstract row (with ``abstract_input="pooled"``).
+        """
+        places, samples = {}, {}
+        if self.gnn != "gcn":
+            places["place_spread"] = spread_with_ones(
+                data[PLACE_TO_PLACE].adjacency, data[PLACE].x
+            )
+        if self.abstract_input == "pooled":
+            self._pooled_abstract_input(data)
+            samples["abstract_input"] = data[ABSTRACT].x
+        return places, samples
+
     def _heads(
         self, neighbors: th.Tensor, pooled: th.Tensor, abstract: th.Tensor, data: HeteroData
     ) -> tuple[th.Tensor, th.Tensor]:
@@ -393,8 +460,13 @@ class SATGraphNetwork(nn.Module):
 
     def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
         """Masked action logits ``(B, 4)`` and the critic's latent ``(B, hidden_dim)``."""
-        self._pooled_abstract_input(data)
-        return self._heads(*self.encoder(data), data)
+        terms = getattr(data, "observation_terms", None)
+        if terms is None:
+            places, samples = self.observation_terms(data)
+            terms = {**places, **samples}
+        if "abstract_input" in terms:
+            data[ABSTRACT].x = terms["abstract_input"]
+        return self._heads(*self.encoder(data, terms.get("place_spread")), data)
 
     def reference(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
         """:meth:`forward` through the encoder's PyG-layer path (same outputs, slower)."""

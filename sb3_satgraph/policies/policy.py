@@ -22,6 +22,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
+from torch_geometric.data import HeteroData
 
 from sb3_satgraph.envs.observation import (
     OBSERVATION_KEYS,
@@ -33,6 +34,7 @@ from sb3_satgraph.policies.decode import (
     ROLLOUT_SAMPLES,
     GraphCache,
     RolloutSamples,
+    TermDicts,
     decode_observation,
 )
 from sb3_satgraph.policies.networks import SATGraphNetwork
@@ -104,10 +106,11 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         :class:`~sb3_satgraph.training.buffers.GraphRolloutBuffer`)."""
         samples = observations.get(ROLLOUT_SAMPLES)
         if samples is not None:
-            data = samples.graph(edges=self.network.gnn == "gcn")
-            if self.max_target_xi is not None:  # the assembled rows are fresh copies
-                for rows in (data["place"].x, data["abstract"].x):
-                    rows[:, TARGET_XI].clamp_(max=self.max_target_xi)
+            # The network's observation-only terms (layer 1's aggregation, the pooled
+            # abstract row) come once per rollout, not once per epoch and minibatch.
+            terms = samples.rollout.terms((id(self), self.max_target_xi), self._observation_terms)
+            data = samples.graph(edges=self.network.gnn == "gcn", terms=terms)
+            self._clamp_rows(data)
         else:
             if self.max_target_xi is not None:
                 x = observations["x"].clone()  # the caller's tensors stay as they are
@@ -119,6 +122,16 @@ class SATGraphExtractor(BaseFeaturesExtractor):
             data = decode_observation(observations, self.graph_cache if acting else None)
         logits, critic = self.network(data)
         return th.cat([logits, critic], dim=1)
+
+
+    def _clamp_rows(self, data: HeteroData) -> None:
+        if self.max_target_xi is not None:  # assembled rows are fresh copies
+            for rows in (data["place"].x, data["abstract"].x):
+                rows[:, TARGET_XI].clamp_(max=self.max_target_xi)
+
+    def _observation_terms(self, data: HeteroData) -> TermDicts:
+        self._clamp_rows(data)
+        return self.network.observation_terms(data)
 
 
 class LatentSplit(nn.Module):

@@ -75,6 +75,25 @@ def csr_matmul(adjacency: th.Tensor, dense: th.Tensor) -> th.Tensor:
     return th.addmm(out, adjacency, dense, beta=0, out=out)
 
 
+def spread_with_ones(adjacency: th.Tensor, x: th.Tensor) -> th.Tensor:
+    """``[A x, 1]``: ``A x`` with a column of ones appended, for a linear layer whose bias
+    rides in its weight (``[A x, 1] [W, b]^T = (A x) W^T + b``).
+
+    ``A x`` is written straight into the first columns of the result (the CSR product
+    takes a strided output), so the ones column costs no copy. Where ``x`` needs a
+    gradient, autograd's path (``symmetric_spmm``, then a concatenation) is taken.
+    """
+    if x.requires_grad:
+        spread = symmetric_spmm(adjacency, x)
+        return th.cat([spread, spread.new_ones(len(spread), 1)], dim=1)
+    num_rows, width = adjacency.shape[0], x.shape[1]
+    out = x.new_empty(num_rows, width + 1)
+    out[:, width] = 1.0
+    view = out[:, :width]
+    th.addmm(view, adjacency, x.contiguous(), beta=0, out=view)
+    return out
+
+
 class _SymmetricSparseProduct(th.autograd.Function):
     """``A @ X`` for a constant symmetric sparse ``A``: the backward reuses ``A``."""
 
