@@ -13,7 +13,7 @@ from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_satgraph.envs import SATGraphEnv
-from sb3_satgraph.envs.observation import EXTRA_CHANNELS, TARGET_XI
+from sb3_satgraph.envs.observation import EXTRA_CHANNELS, IS_ABSTRACT, TARGET_XI
 from sb3_satgraph.policies import MaskableSATGraphPolicy, SATGraphPolicy, decode_observation
 from sb3_satgraph.policies.decode import ROLLOUT_SAMPLES, DecodedRollout, RolloutSamples
 from sb3_satgraph.training.buffers import GraphRolloutBuffer, MaskableGraphRolloutBuffer
@@ -60,6 +60,37 @@ def test_minibatches_equal_decoding_them(chunk):
         want = decode_observation({k: v[indices] for k, v in obs.items()})
         _assert_same_graph(rollout.batch(indices), want)
         _assert_same_graph(rollout.batch(indices, edges=False), want, edges=False)
+
+
+def test_each_run_of_one_graph_is_decoded_once():
+    obs = _observations()  # random walks: consecutive samples of an episode share a graph
+    rollout = DecodedRollout(obs)
+    keys = [obs[k].flatten(1) for k in ("node_mask", "edge_index", "edge_mask")]
+    changed = th.stack([(key[1:] != key[:-1]).any(1) for key in keys]).any(0)
+    runs = 1 + int(changed.sum())
+    assert 1 < len(rollout.graph_counts) == runs < 40
+
+
+@pytest.mark.parametrize("change", ["edge_mask", "edge_index", "abstract"])
+def test_a_graph_that_differs_in_one_array_is_its_own_graph(change):
+    """Two consecutive samples whose graphs differ in a single array are decoded apart."""
+    obs = _observations(n=2)
+    obs = {k: v[:1].repeat(2, *[1] * (v.dim() - 1)).clone() for k, v in obs.items()}
+    real_edges = int(obs["edge_mask"][0].sum())
+    if change == "edge_mask":  # drop the last edge
+        obs["edge_mask"][1, real_edges - 1] = 0.0
+    elif change == "edge_index":  # the last edge ends at another real node
+        obs["edge_index"][1, 1, real_edges - 1] = obs["edge_index"][1, 0, 0]
+    else:  # the abstract node moves to a padding slot made real
+        nodes = int(obs["node_mask"][0].sum())
+        obs["node_mask"][1, nodes] = 1.0
+        obs["x"][1, nodes - 1, :] = 0.0
+        obs["x"][1, nodes, IS_ABSTRACT] = 1.0
+    rollout = DecodedRollout(obs)
+    assert len(rollout.graph_counts) == 2
+    for indices in (th.tensor([0, 1]), th.tensor([1, 1, 0])):
+        want = decode_observation({k: v[indices] for k, v in obs.items()})
+        _assert_same_graph(rollout.batch(indices), want)
 
 
 def test_indices_outside_the_rollout_are_refused():

@@ -220,67 +220,112 @@ class DecodedRollout:
     PPO visits each rollout sample ``n_epochs`` times, in random minibatches. Indexing and
     decoding a minibatch of padded observations (slot numbering, edge lists, the
     normalised adjacency) costs about a sixth of an SGD update. Here decoding runs once
-    per rollout, and :meth:`batch` assembles a minibatch. Each sample's places, adjacency
-    entries and edges are one contiguous run in the rollout's numbering, so assembly is a
-    few gathers of index ranges and an offset shift. The result equals what
+    per rollout, and :meth:`batch` assembles a minibatch. The result equals what
     :func:`decode_observation` gives for the same samples, field by field
     (``tests/test_rollout_decode.py``).
+
+    A rollout holds few graphs: an env's steps share their episode's map. So the graph
+    half (slot numbering, adjacency, edges) is decoded once per run of consecutive samples
+    with the same graph, and each sample keeps only its own rows (place features, the
+    robot's neighbours, the mask) and the index of its graph. Each graph's places,
+    adjacency entries and edges are one contiguous run, so assembly is a few gathers of
+    index ranges and an offset shift.
 
     Parameters
     ----------
     obs : dict of torch.Tensor
         The padded observation keys, each with the rollout's samples on axis 0 (CPU).
     chunk : int
-        Samples decoded per call of :func:`decode_observation` (bounds the temporaries).
+        Samples per call when graphs are decoded and :meth:`terms` computed (bounds the
+        temporaries).
     """
 
     def __init__(self, obs: dict[str, th.Tensor], chunk: int = 1024) -> None:
         if not isinstance(chunk, int) or chunk < 1:
             raise ValueError(f"chunk must be a positive integer, got {chunk!r}")
-        num_samples = len(obs["x"])
+        x = obs["x"]
+        num_samples, max_nodes, num_features = x.shape
+        self.num_samples, self.chunk = num_samples, chunk
+        self._terms: dict[Hashable, TermDicts] = {}
+
+        # A sample starts a new graph where any of what the graph half reads changes.
+        graph_keys = (obs["node_mask"], obs["edge_index"], obs["edge_mask"], x[..., IS_ABSTRACT])
+        starts_graph = th.zeros(num_samples, dtype=th.bool)
+        starts_graph[:1] = True
+        for key in graph_keys:
+            flat = key.reshape(num_samples, -1)
+            starts_graph[1:] |= (flat[1:] != flat[:-1]).any(dim=1)
+        first_samples = starts_graph.nonzero().squeeze(1)
+        self.graph_of = th.cumsum(starts_graph, 0) - 1  # each sample's graph
+
         pieces: dict[str, list[th.Tensor]] = {}
         places_before = entries_before = 0
-        for start in range(0, num_samples, chunk):
-            data = decode_observation({k: v[start : start + chunk] for k, v in obs.items()})
-            adjacency = data[PLACE_TO_PLACE].adjacency
-            edges = data[PLACE_TO_PLACE].edge_index
+        for start in range(0, len(first_samples), chunk):
+            firsts = first_samples[start : start + chunk]
+            graphs = {k: v.index_select(0, firsts) for k, v in obs.items()}
+            abstract_mask = (graphs["node_mask"] > 0.5) & (graphs["x"][..., IS_ABSTRACT] > 0.5)
+            if not bool((abstract_mask.sum(dim=1) == 1).all()):
+                raise ValueError("every observation must hold exactly one abstract node")
+            parts = _graph_parts(graphs, abstract_mask)
+            adjacency, edges = parts["adjacency"], parts["place_edges"]
+            graph_batch = parts["place_batch"]
             decoded = {
-                "place_x": data[PLACE].x,
-                "abstract_x": data[ABSTRACT].x,
-                "counts": data.place_segments.counts,
+                # Slots within the padded sample, and the place index of every slot
+                # (-1: padding or abstract), both in this rollout's place numbering.
+                "place_slots": parts["place_slots"] - parts["offsets"].index_select(0, graph_batch),
+                "place_of_slot": th.where(
+                    parts["place_of_slot"] >= 0, parts["place_of_slot"] + places_before, -1
+                ),
+                "abstract_slot": abstract_mask.nonzero()[:, 1],
+                "counts": parts["segments"].counts,
                 "crow": adjacency.crow_indices()[:-1] + entries_before,
                 "cols": adjacency.col_indices() + places_before,
                 "values": adjacency.values(),
                 "sources": edges[0] + places_before,
                 "targets": edges[1] + places_before,
                 "edge_counts": th.bincount(
-                    data[PLACE].batch.index_select(0, edges[0]), minlength=data.num_graphs
+                    graph_batch.index_select(0, edges[0]), minlength=len(firsts)
                 ),
-                "neighbors": data.neighbor_index + places_before,
-                "has_neighbor": data.neighbor_mask,
-                "action_mask": data.action_mask,
             }
             for key, value in decoded.items():
                 pieces.setdefault(key, []).append(value)
-            places_before += data[PLACE].num_nodes
+            places_before += len(parts["place_slots"])
             entries_before += adjacency.values().numel()
-        parts = {key: th.cat(value) for key, value in pieces.items()}
-        self.num_samples = num_samples
-        self.place_x, self.abstract_x = parts["place_x"], parts["abstract_x"]
-        self.counts = parts["counts"]
-        self.place_ptr = th.cumsum(self.counts, 0) - self.counts
-        self.crow = th.cat([parts["crow"], th.tensor([entries_before])])
+        graph = {key: th.cat(value) for key, value in pieces.items()}
+        # Per graph: its places (and their slots) from place_ptr, its CSR rows, its edges.
+        self.graph_counts = graph["counts"]
+        self.graph_place_ptr = th.cumsum(self.graph_counts, 0) - self.graph_counts
+        self.place_slots = graph["place_slots"]
+        self.crow = th.cat([graph["crow"], th.tensor([entries_before])])
         self.row_lengths = self.crow[1:] - self.crow[:-1]
-        self.cols, self.values = parts["cols"], parts["values"]
+        self.cols, self.values = graph["cols"], graph["values"]
         # Edge ends as 1-D tensors: a gather along dim 0 is several times faster on CPU
         # than along the columns of a (2, E) tensor.
-        self.sources, self.targets = parts["sources"], parts["targets"]
-        self.edge_counts = parts["edge_counts"]
+        self.sources, self.targets = graph["sources"], graph["targets"]
+        self.edge_counts = graph["edge_counts"]
         self.edge_ptr = th.cumsum(self.edge_counts, 0) - self.edge_counts
-        self.neighbors, self.has_neighbor = parts["neighbors"], parts["has_neighbor"]
-        self.action_mask = parts["action_mask"]
-        self.chunk = chunk
-        self._terms: dict[Hashable, TermDicts] = {}
+
+        # Per sample: its rows, gathered through its graph's slots.
+        self.counts = self.graph_counts.index_select(0, self.graph_of)
+        self.place_ptr = th.cumsum(self.counts, 0) - self.counts
+        sample_of_place = th.repeat_interleave(
+            th.arange(num_samples), self.counts, output_size=int(self.counts.sum())
+        )
+        graph_places = _ranges(self.graph_place_ptr.index_select(0, self.graph_of), self.counts)
+        slots = self.place_slots.index_select(0, graph_places) + sample_of_place * max_nodes
+        flat_x = x.reshape(-1, num_features)
+        self.place_x = flat_x.index_select(0, slots)
+        abstract_slots = graph["abstract_slot"].index_select(0, self.graph_of)
+        self.abstract_x = flat_x.index_select(
+            0, abstract_slots + th.arange(num_samples) * max_nodes
+        )
+        neighbors = _as_index(obs["neighbors"])
+        self.has_neighbor = neighbors >= 0
+        # A neighbour's place in its graph's numbering (the graph-half's place_of_slot).
+        neighbor_slots = neighbors.clamp(min=0) + (self.graph_of * max_nodes).view(-1, 1)
+        place_of_slot = graph["place_of_slot"]
+        self.neighbors = place_of_slot.index_select(0, neighbor_slots.view(-1)).view(-1, 4)
+        self.action_mask = obs["action_mask"] > 0.5
 
     def terms(
         self, key: Hashable, compute: Callable[[HeteroData], TermDicts]
@@ -333,16 +378,17 @@ class DecodedRollout:
             )
         batch_size = len(indices)
         counts = self.counts.index_select(0, indices)
-        starts = self.place_ptr.index_select(0, indices)
-        places = _ranges(starts, counts)
-        shift = starts - (th.cumsum(counts, 0) - counts)  # rollout numbering - batch numbering
+        places = _ranges(self.place_ptr.index_select(0, indices), counts)  # rows of place_x
+        graphs = self.graph_of.index_select(0, indices)
+        starts = self.graph_place_ptr.index_select(0, graphs)  # in the graphs' numbering
+        shift = starts - (th.cumsum(counts, 0) - counts)  # graph numbering - batch numbering
         place_batch = th.repeat_interleave(th.arange(batch_size), counts, output_size=len(places))
 
         entry_starts = self.crow.index_select(0, starts)
         entry_counts = self.crow.index_select(0, starts + counts) - entry_starts
         entries = _ranges(entry_starts, entry_counts)
         crow = th.zeros(len(places) + 1, dtype=th.long)
-        th.cumsum(self.row_lengths.index_select(0, places), 0, out=crow[1:])
+        th.cumsum(self.row_lengths.index_select(0, _ranges(starts, counts)), 0, out=crow[1:])
         cols = self.cols.index_select(0, entries) - th.repeat_interleave(
             shift, entry_counts, output_size=len(entries)
         )
@@ -351,8 +397,8 @@ class DecodedRollout:
         )
         place_edges = None
         if edges:
-            edge_counts = self.edge_counts.index_select(0, indices)
-            edge_ids = _ranges(self.edge_ptr.index_select(0, indices), edge_counts)
+            edge_counts = self.edge_counts.index_select(0, graphs)
+            edge_ids = _ranges(self.edge_ptr.index_select(0, graphs), edge_counts)
             edge_shift = th.repeat_interleave(shift, edge_counts, output_size=len(edge_ids))
             place_edges = th.stack(
                 [end.index_select(0, edge_ids) - edge_shift for end in (self.sources, self.targets)]
