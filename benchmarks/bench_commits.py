@@ -4,7 +4,8 @@ Run: ``python benchmarks/bench_commits.py eac4b7c [--pairs 3]``.
 
 The commit is checked out into a temporary git worktree. Each pair then runs
 ``bench_policy.py --ppo-only hetero`` twice, one run right after the other: once on
-this tree and once with the worktree's ``sb3_satgraph`` first on ``PYTHONPATH``. Both
+this tree and once with the worktree's ``sb3_satgraph`` first on ``PYTHONPATH`` (every
+other pair in the other order). Both
 runs use this tree's benchmark script and the same allocator settings. The script prints
 each pair's env steps/s and ratio, then the median ratio. Consecutive pairs are the way
 to compare builds on a machine whose speed drifts by tens of percent within minutes.
@@ -24,11 +25,11 @@ from pathlib import Path
 from sb3_satgraph.cli import ALLOCATOR_TUNABLES
 
 HERE = Path(__file__).resolve().parent
-RATE = re.compile(r"([\d,]+) env steps/s")
+RATE = re.compile(r"([\d,]+) env steps/s; rollout ([\d.]+) s, SGD ([\d.]+) s")
 
 
-def ppo_rate(env: dict[str, str]) -> float:
-    """Env steps/s of one ``bench_policy.py --ppo-only hetero`` run."""
+def ppo_rate(env: dict[str, str]) -> tuple[float, float, float]:
+    """Env steps/s, rollout and SGD seconds of one ``bench_policy.py --ppo-only hetero`` run."""
     done = subprocess.run(
         [sys.executable, str(HERE / "bench_policy.py"), "--ppo-only", "hetero"],
         cwd=HERE,
@@ -39,7 +40,7 @@ def ppo_rate(env: dict[str, str]) -> float:
     match = RATE.search(done.stdout)
     if done.returncode != 0 or match is None:
         raise RuntimeError(f"bench_policy.py failed:\n{done.stdout}\n{done.stderr[-3000:]}")
-    return float(match.group(1).replace(",", ""))
+    return float(match.group(1).replace(",", "")), float(match.group(2)), float(match.group(3))
 
 
 def main() -> None:
@@ -62,11 +63,17 @@ def main() -> None:
             before = {**base, "PYTHONPATH": str(worktree)}
             ratios = []
             for pair in range(1, args.pairs + 1):
-                ours, theirs = ppo_rate(base), ppo_rate(before)
-                ratios.append(ours / theirs)
+                # Every other pair runs the commit first: a drift within a pair then
+                # favours neither side over the whole call.
+                if pair % 2:
+                    ours, theirs = ppo_rate(base), ppo_rate(before)
+                else:
+                    theirs, ours = ppo_rate(before), ppo_rate(base)
+                ratios.append(ours[0] / theirs[0])
                 print(
-                    f"pair {pair}: this tree {ours:,.0f}, {args.commit} {theirs:,.0f} env "
-                    f"steps/s: x{ratios[-1]:.2f}",
+                    f"pair {pair}: this tree {ours[0]:,.0f} (rollout {ours[1]:.1f} s, SGD "
+                    f"{ours[2]:.1f} s), {args.commit} {theirs[0]:,.0f} (rollout {theirs[1]:.1f} "
+                    f"s, SGD {theirs[2]:.1f} s) env steps/s: x{ratios[-1]:.2f}",
                     flush=True,
                 )
         finally:
