@@ -327,14 +327,12 @@ class DecodedRollout:
         self.neighbors = place_of_slot.index_select(0, neighbor_slots.view(-1)).view(-1, 4)
         self.action_mask = obs["action_mask"] > 0.5
 
-    def terms(
-        self, key: Hashable, compute: Callable[[HeteroData], TermDicts]
-    ) -> TermDicts:
+    def terms(self, key: Hashable, compute: Callable[[HeteroData], TermDicts]) -> TermDicts:
         """Per-place and per-sample tensors derived from the observations, computed once.
 
         ``compute`` maps a decoded batch to two dicts of tensors, one row per place and one
-        row per sample (e.g. :meth:`~sb3_satgraph.policies.networks.SATGraphNetwork.observation_terms`);
-        it must not depend on anything that changes during training. It runs over the
+        row per sample (e.g. ``SATGraphNetwork.observation_terms``); it must not depend on
+        anything that changes during training. It runs over the
         rollout in chunks, once per ``key``, and :meth:`batch` gathers the minibatch's rows
         into ``data.observation_terms``.
         """

@@ -250,8 +250,8 @@ class HeteroGraphEncoder(nn.Module):
             if first:
                 # Layer 1's aggregation reads only the observation: [A x, 1], given or
                 # computed once, and the bias rides in the weight.
-                spread = place_spread if place_spread is not None else spread_with_ones(
-                    adjacency, place
+                spread = (
+                    place_spread if place_spread is not None else spread_with_ones(adjacency, place)
                 )
                 linear = _gcn_linear_with_ones
             else:
@@ -442,9 +442,7 @@ class SATGraphNetwork(nn.Module):
         """
         places, samples = {}, {}
         if self.gnn != "gcn":
-            places["place_spread"] = spread_with_ones(
-                data[PLACE_TO_PLACE].adjacency, data[PLACE].x
-            )
+            places["place_spread"] = spread_with_ones(data[PLACE_TO_PLACE].adjacency, data[PLACE].x)
         if self.abstract_input == "pooled":
             self._pooled_abstract_input(data)
             samples["abstract_input"] = data[ABSTRACT].x

@@ -123,7 +123,6 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         logits, critic = self.network(data)
         return th.cat([logits, critic], dim=1)
 
-
     def _clamp_rows(self, data: HeteroData) -> None:
         if self.max_target_xi is not None:  # assembled rows are fresh copies
             for rows in (data["place"].x, data["abstract"].x):
