@@ -81,15 +81,14 @@ def _gcn_linear(conv: GCNConv, spread: th.Tensor) -> th.Tensor:
     return F.linear(spread, conv.lin.weight, conv.bias)
 
 
-def _gcn_linear_with_ones(conv: GCNConv, spread_ones: th.Tensor) -> th.Tensor:
-    """``_gcn_linear`` of ``[A h, 1]`` (:func:`spread_with_ones`): the bias is the weight's
-    last column, so neither the forward's bias copy nor the backward's bias sum runs."""
+def _weight_with_bias(conv: GCNConv) -> th.Tensor:
+    """``[W, b]``: a ``GCNConv``'s weight with its bias as the last column, the weight for
+    ``[A h, 1]`` (:func:`spread_with_ones`). The forward then has no bias copy and the
+    backward no bias sum."""
     weight = conv.lin.weight
-    if conv.bias is not None:
-        weight = th.cat([weight, conv.bias.view(-1, 1)], dim=1)
-    else:
-        weight = F.pad(weight, (0, 1))
-    return F.linear(spread_ones, weight)
+    if conv.bias is None:
+        return F.pad(weight, (0, 1))
+    return th.cat([weight, conv.bias.view(-1, 1)], dim=1)
 
 
 def _attention_output(gat: GATv2Conv, messages: th.Tensor, query: th.Tensor) -> th.Tensor:
@@ -253,16 +252,17 @@ class HeteroGraphEncoder(nn.Module):
                 spread = (
                     place_spread if place_spread is not None else spread_with_ones(adjacency, place)
                 )
-                linear = _gcn_linear_with_ones
+                weight, bias = _weight_with_bias(gcn), None
             else:
-                spread, linear = _gcn_spread(adjacency, place), _gcn_linear
+                spread = _gcn_spread(adjacency, place)
+                weight, bias = gcn.lin.weight, gcn.bias
             if NEIGHBOR_TO_ABSTRACT in layer.convs:
                 gat = layer.convs[NEIGHBOR_TO_ABSTRACT]
                 attended = _neighbour_attention(gat, neighbor_rows, neighbor_mask, abstract)
                 abstract = th.relu(attended)
             if first:
-                neighbor_rows = th.relu(linear(gcn, _gather_rows(spread, neighbors)))
-            place = linear(gcn, spread).relu_()  # in place: addmm keeps no output
+                neighbor_rows = th.relu(F.linear(_gather_rows(spread, neighbors), weight, bias))
+            place = F.linear(spread, weight, bias).relu_()  # in place: addmm keeps no output
         # Layer 3: the abstract node attends to every place; of the GCN only the
         # neighbours' rows and the mean are read, computed from `place` directly.
         last = self.layers[-1]
