@@ -61,7 +61,7 @@ def main() -> None:
         )
         try:
             before = {**base, "PYTHONPATH": str(worktree)}
-            ratios = []
+            ratios, sgd_ratios, rollout_ratios = [], [], []
             for pair in range(1, args.pairs + 1):
                 # Every other pair runs the commit first: a drift within a pair then
                 # favours neither side over the whole call.
@@ -70,6 +70,8 @@ def main() -> None:
                 else:
                     theirs, ours = ppo_rate(before), ppo_rate(base)
                 ratios.append(ours[0] / theirs[0])
+                rollout_ratios.append(theirs[1] / ours[1])
+                sgd_ratios.append(theirs[2] / ours[2])
                 print(
                     f"pair {pair}: this tree {ours[0]:,.0f} (rollout {ours[1]:.1f} s, SGD "
                     f"{ours[2]:.1f} s), {args.commit} {theirs[0]:,.0f} (rollout {theirs[1]:.1f} "
@@ -81,7 +83,12 @@ def main() -> None:
                 ["git", "-C", str(root), "worktree", "remove", "--force", str(worktree)],
                 capture_output=True,
             )
-    print(f"median of {len(ratios)} pairs: x{statistics.median(ratios):.2f}")
+    print(
+        f"median of {len(ratios)} pairs: x{statistics.median(ratios):.2f} end to end "
+        f"(range x{min(ratios):.2f}-x{max(ratios):.2f}); rollout x"
+        f"{statistics.median(rollout_ratios):.2f}, SGD x{statistics.median(sgd_ratios):.2f} "
+        "faster (medians of the pairs' ratios of seconds)"
+    )
 
 
 if __name__ == "__main__":
