@@ -101,23 +101,28 @@ def test_indices_outside_the_rollout_are_refused():
         DecodedRollout(_observations(n=5), chunk=0)
 
 
+def _policy(gnn: str, channels: tuple = (), **options) -> SATGraphPolicy:
+    """A small policy for 9x9 cluttered maps, with the pooled abstract input."""
+    env = SATGraphEnv(grid_size=9, obstacles="cluttered", observation_channels=list(channels))
+    return SATGraphPolicy(
+        env.observation_space,
+        env.action_space,
+        lambda _: 1e-3,
+        gnn=gnn,
+        hidden_dim=16,
+        observation_channels=channels,
+        abstract_input="pooled",
+        **options,
+    )
+
+
 @pytest.mark.parametrize("gnn", ["hetero", "gcn"])
 def test_features_from_rollout_samples_equal_those_from_arrays(gnn):
     options = dict(observation_channels=list(EXTRA_CHANNELS))
     obs = _observations(**options)
     limit = float(obs["x"][..., TARGET_XI].max()) / 2
     assert limit > 0
-    env = SATGraphEnv(grid_size=9, obstacles="cluttered", **options)
-    policy = SATGraphPolicy(
-        env.observation_space,
-        env.action_space,
-        lambda _: 1e-3,
-        gnn=gnn,
-        hidden_dim=16,
-        observation_channels=EXTRA_CHANNELS,
-        abstract_input="pooled",
-        max_target_xi=limit,  # clamped on both paths
-    )
+    policy = _policy(gnn, EXTRA_CHANNELS, max_target_xi=limit)  # clamped on both paths
     policy.set_training_mode(True)
     indices = th.cat([th.arange(39, -1, -1), th.tensor([17])])  # every sample, one twice
     actions = th.as_tensor(np.random.default_rng(1).integers(4, size=len(indices)))
@@ -140,16 +145,7 @@ def test_observation_terms_come_once_per_rollout(gnn):
     row) are computed once per rollout, chunk by chunk, and each minibatch carries exactly
     the rows that decoding the minibatch itself would give."""
     obs = _observations()
-    env = SATGraphEnv(grid_size=9, obstacles="cluttered")
-    policy = SATGraphPolicy(
-        env.observation_space,
-        env.action_space,
-        lambda _: 1e-3,
-        gnn=gnn,
-        hidden_dim=16,
-        abstract_input="pooled",
-    )
-    network = policy.features_extractor.network
+    network = _policy(gnn).features_extractor.network
     rollout = DecodedRollout(obs, chunk=16)  # three chunks
     calls = []
 
