@@ -332,9 +332,9 @@ class DecodedRollout:
 
         ``compute`` maps a decoded batch to two dicts of tensors, one row per place and one
         row per sample (e.g. ``SATGraphNetwork.observation_terms``); it must not depend on
-        anything that changes during training. It runs over the
-        rollout in chunks, once per ``key``, and :meth:`batch` gathers the minibatch's rows
-        into ``data.observation_terms``.
+        anything that changes during training. It runs over the rollout in chunks, once per
+        ``key``, and :meth:`batch` gathers the minibatch's rows into
+        ``data.observation_terms``.
         """
         if key not in self._terms:
             places: dict[str, list[th.Tensor]] = {}
