@@ -1,6 +1,6 @@
 """End-to-end PPO env steps/s of this tree against an earlier commit, pair by pair.
 
-Run: ``python benchmarks/bench_commits.py eac4b7c [--pairs 3]``.
+Run: ``python benchmarks/bench_commits.py eac4b7c [--pairs 3] [--observation thesis]``.
 
 The commit is checked out into a temporary git worktree. Each pair then runs
 ``bench_policy.py --ppo-only hetero`` twice, one run right after the other: once on
@@ -28,10 +28,17 @@ HERE = Path(__file__).resolve().parent
 RATE = re.compile(r"([\d,]+) env steps/s; rollout ([\d.]+) s, SGD ([\d.]+) s")
 
 
-def ppo_rate(env: dict[str, str]) -> tuple[float, float, float]:
+def ppo_rate(env: dict[str, str], observation: str) -> tuple[float, float, float]:
     """Env steps/s, rollout and SGD seconds of one ``bench_policy.py --ppo-only hetero`` run."""
     done = subprocess.run(
-        [sys.executable, str(HERE / "bench_policy.py"), "--ppo-only", "hetero"],
+        [
+            sys.executable,
+            str(HERE / "bench_policy.py"),
+            "--ppo-only",
+            "hetero",
+            "--ppo-observation",
+            observation,
+        ],
         cwd=HERE,
         env=env,
         capture_output=True,
@@ -47,6 +54,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("commit", help="the commit to time against (e.g. eac4b7c)")
     parser.add_argument("--pairs", type=int, default=3)
+    parser.add_argument(
+        "--observation",
+        choices=["channels", "thesis"],
+        default="channels",
+        help="the PPO runs' observation (see bench_policy.py --ppo-observation)",
+    )
     args = parser.parse_args()
     if args.pairs < 1:
         raise ValueError(f"--pairs must be at least 1, got {args.pairs}")
@@ -62,13 +75,14 @@ def main() -> None:
         try:
             before = {**base, "PYTHONPATH": str(worktree)}
             ratios, sgd_ratios, rollout_ratios = [], [], []
+            obs = args.observation
             for pair in range(1, args.pairs + 1):
                 # Every other pair runs the commit first: a drift within a pair then
                 # favours neither side over the whole call.
                 if pair % 2:
-                    ours, theirs = ppo_rate(base), ppo_rate(before)
+                    ours, theirs = ppo_rate(base, obs), ppo_rate(before, obs)
                 else:
-                    theirs, ours = ppo_rate(before), ppo_rate(base)
+                    theirs, ours = ppo_rate(before, obs), ppo_rate(base, obs)
                 ratios.append(ours[0] / theirs[0])
                 rollout_ratios.append(theirs[1] / ours[1])
                 sgd_ratios.append(theirs[2] / ours[2])

@@ -11,7 +11,11 @@ extra channels) and ``abstract_input="pooled"``, for each network:
 * batch-50 decisions/s: ``policy.predict`` on 50 observations at once (the harness's
   lockstep evaluation);
 * a short PPO run at the zoo settings (8 envs, 10 epochs, minibatch 128, no early stop):
-  env steps/s end to end, and its split between rollout and SGD.
+  env steps/s end to end, and its split between rollout and SGD. It runs with each
+  observation of ``--ppo-observation``: ``thesis`` (the thesis observation and constant
+  abstract input, as ``zoo_configs/ppo.yml`` trains) and ``channels`` (the three extra
+  channels and the pooled abstract input, as ``zoo_configs/ppo_finetune.yml`` and the
+  shipped models).
 
 The plain network gets our network's weights and must give the same outputs (checked
 first), so the ratios compare two implementations of one function, measured in one run.
@@ -168,13 +172,15 @@ class TimedPPO(PPO):
         self.seconds["sgd"] += time.perf_counter() - start
 
 
-def bench_ppo(policy_class, gnn: str, hidden_dim: int, steps: int) -> tuple[float, dict]:
+def bench_ppo(
+    policy_class, gnn: str, hidden_dim: int, steps: int, channels: bool = True
+) -> tuple[float, dict]:
     """End-to-end env steps/s of a short PPO run, and its rollout / SGD seconds.
 
     Our policy runs as the zoo configs train it, with ``GraphRolloutBuffer`` (where the
     package has it); the plain network with SB3's ``DictRolloutBuffer``.
     """
-    env = make_vec_env(ENV_ID, n_envs=8, seed=0, env_kwargs=env_kwargs(True))
+    env = make_vec_env(ENV_ID, n_envs=8, seed=0, env_kwargs=env_kwargs(channels))
     model = TimedPPO(
         policy_class,
         env,
@@ -185,7 +191,7 @@ def bench_ppo(policy_class, gnn: str, hidden_dim: int, steps: int) -> tuple[floa
         learning_rate=2e-4,
         ent_coef=0.01,
         target_kl=None,  # every epoch runs: the same work for both networks
-        policy_kwargs=policy_kwargs(gnn, hidden_dim, True),
+        policy_kwargs=policy_kwargs(gnn, hidden_dim, channels),
         seed=0,
         device="cpu",
     )
@@ -207,14 +213,27 @@ def main() -> None:
         choices=["hetero", "plain-pyg"],
         help="only the PPO run of this network (for timing two builds pair by pair)",
     )
+    parser.add_argument(
+        "--ppo-observation",
+        choices=["thesis", "channels", "both"],
+        default="both",
+        help="the PPO runs' observation (--ppo-only: one of them, default channels)",
+    )
     args = parser.parse_args()
+    observations = (
+        ["thesis", "channels"] if args.ppo_observation == "both" else [args.ppo_observation]
+    )
     th.manual_seed(0)
     if args.ppo_only:
         cls = SATGraphPolicy if args.ppo_only == "hetero" else PlainPyGPolicy
-        rate, seconds = bench_ppo(cls, "hetero", args.hidden_dim, args.ppo_steps)
+        observation = "channels" if args.ppo_observation == "both" else args.ppo_observation
+        rate, seconds = bench_ppo(
+            cls, "hetero", args.hidden_dim, args.ppo_steps, observation == "channels"
+        )
         print(
-            f"PPO {args.ppo_only} {args.ppo_steps} steps: {rate:6,.0f} env steps/s; "
-            f"rollout {seconds['rollout']:.1f} s, SGD {seconds['sgd']:.1f} s"
+            f"PPO {args.ppo_only} ({observation} observation) {args.ppo_steps} steps: "
+            f"{rate:6,.0f} env steps/s; rollout {seconds['rollout']:.1f} s, "
+            f"SGD {seconds['sgd']:.1f} s"
         )
         return
     obs = collect(1024)
@@ -249,17 +268,22 @@ def main() -> None:
             f"hetero / plain-pyg: SGD x{sgd / psgd:.2f}, one decision x{pms / ms:.2f} faster, "
             f"batch-50 x{b50 / pb50:.2f}"
         )
-    if args.ppo_steps:
+    for observation in observations if args.ppo_steps else []:
         runs = {}
         for name, cls in (("plain-pyg", PlainPyGPolicy), ("hetero", SATGraphPolicy)):
-            rate, seconds = bench_ppo(cls, "hetero", args.hidden_dim, args.ppo_steps)
+            rate, seconds = bench_ppo(
+                cls, "hetero", args.hidden_dim, args.ppo_steps, observation == "channels"
+            )
             runs[name] = rate
             print(
-                f"PPO {name:10s} {args.ppo_steps} steps (8 envs x 256, 10 epochs, minibatch "
-                f"128): {rate:6,.0f} env steps/s; rollout {seconds['rollout']:.1f} s, "
-                f"SGD {seconds['sgd']:.1f} s"
+                f"PPO {name:10s} ({observation} observation) {args.ppo_steps} steps (8 envs "
+                f"x 256, 10 epochs, minibatch 128): {rate:6,.0f} env steps/s; rollout "
+                f"{seconds['rollout']:.1f} s, SGD {seconds['sgd']:.1f} s"
             )
-        print(f"PPO hetero / plain-pyg: x{runs['hetero'] / runs['plain-pyg']:.2f}")
+        print(
+            f"PPO hetero / plain-pyg ({observation} observation): "
+            f"x{runs['hetero'] / runs['plain-pyg']:.2f}"
+        )
 
 
 if __name__ == "__main__":
