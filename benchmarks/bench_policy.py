@@ -6,7 +6,8 @@ On 15x15 cluttered ``sat`` observations with the shipped models' observation (th
 extra channels) and ``abstract_input="pooled"``, for each network:
 
 * SGD samples/s: forward + backward + optimizer step of PPO's loss (minibatch 128), as in
-  ``PPO.train``;
+  ``PPO.train``, on padded minibatches; for ours also on minibatches from the rollout
+  decoded once, as ``GraphRolloutBuffer`` hands them over (PPO's own path);
 * one decision: median milliseconds of ``policy.predict`` on one observation;
 * batch-50 decisions/s: ``policy.predict`` on 50 observations at once (the harness's
   lockstep evaluation);
@@ -50,6 +51,7 @@ except ImportError:  # pragma: no cover - older package
 
 
 try:
+    from sb3_satgraph.policies.decode import ROLLOUT_SAMPLES, DecodedRollout, RolloutSamples
     from sb3_satgraph.training.buffers import GraphRolloutBuffer
 except ImportError:  # pragma: no cover - older package
     GraphRolloutBuffer = None
@@ -95,10 +97,17 @@ def make_policy(
     )
 
 
-def ppo_update(policy: SATGraphPolicy, tensors: dict[str, th.Tensor], batch: int) -> Callable:
-    """One PPO-style update on a random minibatch, as ``PPO.train`` does it."""
+def ppo_update(
+    policy: SATGraphPolicy, tensors: dict[str, th.Tensor], batch: int, decoded: bool = False
+) -> Callable:
+    """One PPO-style update on a random minibatch, as ``PPO.train`` does it.
+
+    ``decoded``: minibatches come from the observations decoded once, as
+    ``GraphRolloutBuffer`` hands them to the policy (decoding is not timed).
+    """
     policy.set_training_mode(True)
     n = len(tensors["x"])
+    rollout = DecodedRollout(tensors) if decoded else None
     rng = np.random.default_rng(0)
     actions = th.as_tensor(rng.integers(4, size=n))
     advantages = th.as_tensor(rng.standard_normal(n), dtype=th.float32)
@@ -106,7 +115,10 @@ def ppo_update(policy: SATGraphPolicy, tensors: dict[str, th.Tensor], batch: int
 
     def update() -> None:
         idx = th.as_tensor(rng.choice(n, batch, replace=False))
-        mb = {k: v[idx] for k, v in tensors.items()}
+        if rollout is not None:
+            mb = {ROLLOUT_SAMPLES: RolloutSamples(rollout, idx)}
+        else:
+            mb = {k: v[idx] for k, v in tensors.items()}
         values, log_prob, entropy = policy.evaluate_actions(mb, actions[idx])
         loss = (
             -(log_prob * advantages[idx]).mean()
@@ -121,9 +133,9 @@ def ppo_update(policy: SATGraphPolicy, tensors: dict[str, th.Tensor], batch: int
     return update
 
 
-def bench_training(policy, obs, batch: int, updates: int) -> float:
-    """SGD samples per second."""
-    update = ppo_update(policy, {k: th.as_tensor(v) for k, v in obs.items()}, batch)
+def bench_training(policy, obs, batch: int, updates: int, decoded: bool = False) -> float:
+    """SGD samples per second (``decoded``: see :func:`ppo_update`)."""
+    update = ppo_update(policy, {k: th.as_tensor(v) for k, v in obs.items()}, batch, decoded)
     for _ in range(3):  # warm-up
         update()
     start = time.perf_counter()
@@ -267,6 +279,14 @@ def main() -> None:
         print(
             f"hetero / plain-pyg: SGD x{sgd / psgd:.2f}, one decision x{pms / ms:.2f} faster, "
             f"batch-50 x{b50 / pb50:.2f}"
+        )
+        # PPO's own path: minibatches from the rollout decoded once (GraphRolloutBuffer).
+        decoded = bench_training(
+            make_policy("hetero", args.hidden_dim), obs, args.batch, args.updates, decoded=True
+        )
+        print(
+            f"policy hetero, minibatches from the decoded rollout (GraphRolloutBuffer): SGD "
+            f"{decoded:7,.0f} samples/s, x{decoded / psgd:.2f} the plain network's"
         )
     for observation in observations if args.ppo_steps else []:
         runs = {}
