@@ -52,7 +52,12 @@ from sb3_satgraph.policies.decode import (
     PLACE_TO_ABSTRACT,
     PLACE_TO_PLACE,
 )
-from sb3_satgraph.policies.pooling import PlaceSegments, place_attention_pool, place_readouts
+from sb3_satgraph.policies.pooling import (
+    PlaceSegments,
+    apply_linear,
+    place_attention_pool,
+    place_readouts,
+)
 from sb3_satgraph.policies.sparse import (
     SymmetricGCNConv,
     gcn_adjacency,
@@ -92,10 +97,16 @@ def _weight_with_bias(conv: GCNConv) -> th.Tensor:
 
 
 def _attention_output(gat: GATv2Conv, messages: th.Tensor, query: th.Tensor) -> th.Tensor:
-    """Head merge, residual and bias of a ``GATv2Conv``, in PyG's order."""
-    out = messages.flatten(-2) if gat.concat else messages.mean(dim=-2)
+    """Head merge, residual and bias of a ``GATv2Conv`` (``messages`` ``(B, H, C)``)."""
+    if gat.concat:
+        out = messages.flatten(-2)
+    else:  # the mean over one head is that head
+        out = messages.squeeze(-2) if gat.heads == 1 else messages.mean(dim=-2)
+    if gat.res is not None and gat.res.bias is None:
+        # PyG's residual has no bias of its own: the layer's bias rides in its product.
+        return out + F.linear(query, gat.res.weight, gat.bias)
     if gat.res is not None:
-        out = out + gat.res(query)
+        out = out + apply_linear(gat.res, query)
     return out if gat.bias is None else out + gat.bias
 
 
@@ -105,7 +116,7 @@ _NO_KEY = -1e30
 
 
 def _neighbour_attention(
-    gat: GATv2Conv, keys: th.Tensor, key_mask: th.Tensor, query: th.Tensor
+    gat: GATv2Conv, keys: th.Tensor, no_key: th.Tensor, query: th.Tensor
 ) -> th.Tensor:
     """A bipartite ``GATv2Conv`` from at most 4 keys per sample to its query, densely.
 
@@ -115,18 +126,21 @@ def _neighbour_attention(
         The layer (its weights; ``add_self_loops=False``, no edge features, no dropout).
     keys : torch.Tensor
         ``(B, 4, d_key)`` source embeddings (any rows where ``key_mask`` is false).
-    key_mask : torch.Tensor
-        ``(B, 4)`` bool, the keys that exist.
+    no_key : torch.Tensor
+        ``(B, 4, 1)`` bool, the keys that do not exist.
     query : torch.Tensor
         ``(B, d_query)`` destination embeddings.
     """
     heads, channels = gat.heads, gat.out_channels
-    x_l = gat.lin_l(keys).view(*keys.shape[:2], heads, channels)
-    x_r = gat.lin_r(query).view(-1, 1, heads, channels)
+    x_l = apply_linear(gat.lin_l, keys).view(*keys.shape[:2], heads, channels)
+    x_r = apply_linear(gat.lin_r, query).view(-1, 1, heads, channels)
     scores = _attention_scores(gat, F.leaky_relu(x_l + x_r, gat.negative_slope))  # (B, 4, H)
-    scores = scores.masked_fill(~key_mask.unsqueeze(-1), _NO_KEY)
-    alpha = th.softmax(scores, dim=1).masked_fill(~key_mask.unsqueeze(-1), 0.0)
-    return _attention_output(gat, (alpha.unsqueeze(-1) * x_l).sum(dim=1), query)
+    alpha = th.softmax(scores.masked_fill(no_key, _NO_KEY), dim=1).masked_fill(no_key, 0.0)
+    if heads == 1:  # (B, 1, 4) @ (B, 4, C): the weighted sum as one batched product
+        messages = th.bmm(alpha.transpose(1, 2), x_l.view(*keys.shape[:2], channels))
+    else:
+        messages = (alpha.unsqueeze(-1) * x_l).sum(dim=1)
+    return _attention_output(gat, messages, query)
 
 
 def _global_attention(
@@ -139,8 +153,8 @@ def _global_attention(
     """
     heads, channels = gat.heads, gat.out_channels
     num_graphs = len(query)
-    x_l = gat.lin_l(keys).view(-1, heads, channels)
-    x_r = gat.lin_r(query).view(-1, heads, channels)
+    x_l = apply_linear(gat.lin_l, keys).view(-1, heads, channels)
+    x_r = apply_linear(gat.lin_r, query).view(-1, heads, channels)
     pairs = x_l + x_r.index_select(0, batch)
     scores = _attention_scores(gat, F.leaky_relu(pairs, gat.negative_slope, inplace=True))
     alpha = softmax(scores, batch, num_nodes=num_graphs)  # per sample
@@ -243,6 +257,7 @@ class HeteroGraphEncoder(nn.Module):
         # gathered from its output: the gather's backward would scatter into a zero
         # place-sized gradient.
         neighbor_rows = _gather_rows(place, neighbors)
+        no_key = ~neighbor_mask.unsqueeze(-1)
         for layer in self.layers[:-1]:
             gcn = layer.convs[PLACE_TO_PLACE]
             first = layer is self.layers[0]
@@ -258,7 +273,7 @@ class HeteroGraphEncoder(nn.Module):
                 weight, bias = gcn.lin.weight, gcn.bias
             if NEIGHBOR_TO_ABSTRACT in layer.convs:
                 gat = layer.convs[NEIGHBOR_TO_ABSTRACT]
-                attended = _neighbour_attention(gat, neighbor_rows, neighbor_mask, abstract)
+                attended = _neighbour_attention(gat, neighbor_rows, no_key, abstract)
                 abstract = th.relu(attended)
             if first:
                 neighbor_rows = th.relu(F.linear(_gather_rows(spread, neighbors), weight, bias))
@@ -452,9 +467,11 @@ class SATGraphNetwork(nn.Module):
         self, neighbors: th.Tensor, pooled: th.Tensor, abstract: th.Tensor, data: HeteroData
     ) -> tuple[th.Tensor, th.Tensor]:
         pairs = th.cat([neighbors, abstract.unsqueeze(1).expand_as(neighbors)], dim=-1)
-        logits = self.score(pairs).squeeze(-1)
+        hidden, output = self.score[0], self.score[2]  # Linear, ReLU, Linear
+        logits = apply_linear(output, apply_linear(hidden, pairs).relu_()).squeeze(-1)
         logits = logits.masked_fill(~data.action_mask, MASKED_LOGIT)
-        return logits, self.critic(th.cat([abstract, pooled], dim=-1))
+        critic = apply_linear(self.critic[0], th.cat([abstract, pooled], dim=-1)).relu_()
+        return logits, critic
 
     def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
         """Masked action logits ``(B, 4)`` and the critic's latent ``(B, hidden_dim)``."""

@@ -237,11 +237,18 @@ class PlaceReadouts(th.autograd.Function):
         )
 
 
+def apply_linear(layer, x: th.Tensor) -> th.Tensor:
+    """``layer(x)`` for a linear layer (``torch.nn.Linear`` or PyG's ``Linear``), by
+    ``F.linear`` on its parameters. A module call costs a few microseconds of Python; a
+    decision runs about twenty of these small layers."""
+    return F.linear(x, layer.weight, layer.bias)
+
+
 def _score_inputs(gat, query: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
     """``query_rows``, ``weight`` and ``att`` of :func:`_attention_weights` from a
     ``GATv2Conv``; ``query_rows = W_r q + b_r + b_l`` is all of a score that depends on the
     sample alone."""
-    query_rows = gat.lin_r(query)
+    query_rows = apply_linear(gat.lin_r, query)
     if gat.lin_l.bias is not None:
         query_rows = query_rows + gat.lin_l.bias
     return query_rows, gat.lin_l.weight, gat.att.view(-1)
