@@ -432,11 +432,11 @@ class SATGraphNetwork(nn.Module):
         )
         self.critic = nn.Sequential(nn.Linear(2 * hidden_dim, hidden_dim), nn.ReLU())
 
-    def _pooled_abstract_input(self, data: HeteroData) -> None:
-        if self.abstract_input == "pooled":
-            pooled_input = _mean_per_sample(data[PLACE].x, data[PLACE].batch, data.num_graphs)
-            pooled_input[:, IS_ABSTRACT] = 1.0
-            data[ABSTRACT].x = pooled_input
+    def _pooled_abstract_input(self, data: HeteroData) -> th.Tensor:
+        """The pooled abstract row of each sample: its places' mean input, ``is_abstract`` 1."""
+        pooled_input = _mean_per_sample(data[PLACE].x, data[PLACE].batch, data.num_graphs)
+        pooled_input[:, IS_ABSTRACT] = 1.0
+        return pooled_input
 
     def observation_terms(
         self, data: HeteroData
@@ -459,8 +459,7 @@ class SATGraphNetwork(nn.Module):
         if self.gnn != "gcn":
             places["place_spread"] = spread_with_ones(data[PLACE_TO_PLACE].adjacency, data[PLACE].x)
         if self.abstract_input == "pooled":
-            self._pooled_abstract_input(data)
-            samples["abstract_input"] = data[ABSTRACT].x
+            samples["abstract_input"] = self._pooled_abstract_input(data)
         return places, samples
 
     def _heads(
@@ -485,7 +484,8 @@ class SATGraphNetwork(nn.Module):
 
     def reference(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
         """:meth:`forward` through the encoder's PyG-layer path (same outputs, slower)."""
-        self._pooled_abstract_input(data)
+        if self.abstract_input == "pooled":
+            data[ABSTRACT].x = self._pooled_abstract_input(data)
         place, abstract = self.encoder.reference(data)
         pooled = _mean_per_sample(place, data[PLACE].batch, data.num_graphs)
         return self._heads(place[data.neighbor_index], pooled, abstract, data)
