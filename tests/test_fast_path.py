@@ -8,6 +8,7 @@ real observations of 11x11, 15x15 and 21x21 maps.
 
 from __future__ import annotations
 
+import copy
 import numpy as np
 import pytest
 import torch as th
@@ -71,30 +72,40 @@ def _team_observations(model_meta: dict, grid_size: int, obstacles: str, n: int)
     return {k: th.as_tensor(np.stack([r[k] for r in rows[:n]])) for k in rows[0]}
 
 
-def _compare(a: tuple[th.Tensor, th.Tensor], b: tuple[th.Tensor, th.Tensor], mask: th.Tensor):
+def _compare(a, b, mask, tolerance: float = 1e-5):
     (logits, latent), (ref_logits, ref_latent) = a, b
     assert th.equal(logits == MASKED_LOGIT, ref_logits == MASKED_LOGIT)
     assert th.equal(logits == MASKED_LOGIT, ~mask)
-    th.testing.assert_close(logits[mask], ref_logits[mask], atol=1e-5, rtol=1e-5)
-    th.testing.assert_close(latent, ref_latent, atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(logits[mask], ref_logits[mask], atol=tolerance, rtol=tolerance)
+    th.testing.assert_close(latent, ref_latent, atol=tolerance, rtol=tolerance)
 
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_models_give_the_same_logits_and_values(name):
+    """Both paths in float64, so that the comparison sees the function and not float32
+    rounding: in float32 the two orders of summation differ by up to ~1.5e-5 on some
+    machines (MKL's AVX2 kernels on AMD EPYC) and less on others. The float32 fast path,
+    the one that acts and trains, is then held to the float64 result to float32's
+    precision."""
     model = load_pretrained(name)
     meta = available_models()[name]
     policy = model.policy.eval()
     network = policy.features_extractor.network
+    exact = copy.deepcopy(network).double()
+    value_net = copy.deepcopy(policy.value_net).double()
     for grid_size, obstacles in GRIDS.items():
         obs = _observations(meta, grid_size, obstacles)
         mask = obs["action_mask"] > 0.5
+        obs64 = {key: value.double() for key, value in obs.items()}
         with th.no_grad():
-            fast = network(decode_observation(obs))
-            reference = network.reference(decode_observation(obs))
+            fast = exact(decode_observation(obs64))
+            reference = exact.reference(decode_observation(obs64))
+            single = network(decode_observation(obs))
         _compare(fast, reference, mask)
-        values = policy.value_net(fast[1])
-        ref_values = policy.value_net(reference[1])
-        th.testing.assert_close(values, ref_values, atol=1e-5, rtol=1e-5)
+        th.testing.assert_close(value_net(fast[1]), value_net(reference[1]), atol=1e-5, rtol=1e-5)
+        _compare(tuple(t.double() for t in single), fast, mask, tolerance=1e-4)
+        values = policy.value_net(single[1]).double()
+        th.testing.assert_close(values, value_net(fast[1]), atol=1e-4, rtol=1e-4)
 
 
 @pytest.mark.parametrize("gnn", ["hetero", "gcn", "static_attention"])

@@ -101,7 +101,7 @@ def _graph_parts(obs: dict[str, th.Tensor], abstract_mask: th.Tensor) -> dict[st
         "place_edges": place_edges,
         "place_batch": place_batch,
         "place_to_abstract": th.stack([th.arange(num_places, device=device), place_batch]),
-        "adjacency": gcn_adjacency(place_edges, num_places),
+        "adjacency": gcn_adjacency(place_edges, num_places, x.dtype),
         "segments": PlaceSegments(place_batch, batch_size),
     }
 

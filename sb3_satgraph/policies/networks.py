@@ -96,6 +96,38 @@ def _weight_with_bias(conv: GCNConv) -> th.Tensor:
     return th.cat([weight, conv.bias.view(-1, 1)], dim=1)
 
 
+class _ConstantInputLinear(th.autograd.Function):
+    """``x W^T + b`` for an ``x`` that takes no gradient (a first layer's ``A x``), whose
+    weight gradient is formed as ``(x^T g)^T``.
+
+    Autograd's own backward of ``F.linear`` forms it as ``g^T x``: a ``(64, N) @ (N, 7)``
+    product that MKL runs 5-14x slower than ``x^T g`` for these 7-10 columns (on AMD EPYC,
+    ``benchmarks/profile_policy.py``). The forward is ``F.linear`` itself, so the outputs
+    are bit for bit those of the plain layer.
+    """
+
+    @staticmethod
+    def forward(ctx, x, weight, bias):
+        ctx.save_for_backward(x)
+        ctx.has_bias = bias is not None
+        return F.linear(x, weight, bias)
+
+    @staticmethod
+    def backward(ctx, grad):
+        (x,) = ctx.saved_tensors
+        grad_weight = (x.t() @ grad).t().contiguous()
+        grad_bias = grad.sum(0) if ctx.has_bias else None
+        return None, grad_weight, grad_bias
+
+
+def _narrow_linear(x: th.Tensor, weight: th.Tensor, bias: th.Tensor | None = None) -> th.Tensor:
+    """``F.linear(x, weight, bias)`` with :class:`_ConstantInputLinear`'s weight gradient
+    where only the parameters take gradients."""
+    if x.requires_grad or not (weight.requires_grad and th.is_grad_enabled()):
+        return F.linear(x, weight, bias)
+    return _ConstantInputLinear.apply(x, weight, bias)
+
+
 def _attention_output(gat: GATv2Conv, messages: th.Tensor, query: th.Tensor) -> th.Tensor:
     """Head merge, residual and bias of a ``GATv2Conv`` (``messages`` ``(B, H, C)``)."""
     if gat.concat:
@@ -267,17 +299,18 @@ class HeteroGraphEncoder(nn.Module):
                 spread = (
                     place_spread if place_spread is not None else spread_with_ones(adjacency, place)
                 )
-                weight, bias = _weight_with_bias(gcn), None
+                weight = _weight_with_bias(gcn)
             else:
                 spread = _gcn_spread(adjacency, place)
-                weight, bias = gcn.lin.weight, gcn.bias
             if NEIGHBOR_TO_ABSTRACT in layer.convs:
                 gat = layer.convs[NEIGHBOR_TO_ABSTRACT]
                 attended = _neighbour_attention(gat, neighbor_rows, no_key, abstract)
                 abstract = th.relu(attended)
             if first:
-                neighbor_rows = th.relu(F.linear(_gather_rows(spread, neighbors), weight, bias))
-            place = F.linear(spread, weight, bias).relu_()  # in place: addmm keeps no output
+                neighbor_rows = th.relu(F.linear(_gather_rows(spread, neighbors), weight))
+                place = _narrow_linear(spread, weight).relu_()
+            else:  # in place: addmm keeps no output
+                place = F.linear(spread, gcn.lin.weight, gcn.bias).relu_()
         # Layer 3: the abstract node attends to every place; of the GCN only the
         # neighbours' rows and the mean are read, computed from `place` directly.
         last = self.layers[-1]
@@ -345,7 +378,8 @@ class HomogeneousGCNEncoder(nn.Module):
             [data[PLACE_TO_PLACE].edge_index, to_abstract, to_abstract.flip(0)], dim=1
         )
         num_nodes = num_places + data[ABSTRACT].num_nodes
-        return gcn_adjacency(edge_index, num_nodes), th.cat([data[PLACE].x, data[ABSTRACT].x])
+        x = th.cat([data[PLACE].x, data[ABSTRACT].x])
+        return gcn_adjacency(edge_index, num_nodes, x.dtype), x
 
     def forward(
         self, data: HeteroData, place_spread: th.Tensor | None = None
@@ -359,7 +393,9 @@ class HomogeneousGCNEncoder(nn.Module):
         num_places = data[PLACE].num_nodes
         for depth, layer in enumerate(self.layers):
             spread = _gcn_spread(adjacency, h)
-            if depth < NUM_LAYERS - 1:
+            if depth == 0:
+                h = th.relu(_narrow_linear(spread, layer.lin.weight, layer.bias))
+            elif depth < NUM_LAYERS - 1:
                 h = th.relu(_gcn_linear(layer, spread))
         places = spread[:num_places]
         pooled = _mean_per_sample(places, data[PLACE].batch, data.num_graphs)

@@ -22,7 +22,9 @@ import torch as th
 from torch_geometric.nn import GCNConv
 
 
-def gcn_adjacency(edge_index: th.Tensor, num_nodes: int) -> th.Tensor:
+def gcn_adjacency(
+    edge_index: th.Tensor, num_nodes: int, dtype: th.dtype = th.float32
+) -> th.Tensor:
     """``D^-1/2 (A + I) D^-1/2`` of a symmetric edge list, as a CSR tensor.
 
     Parameters
@@ -32,19 +34,21 @@ def gcn_adjacency(edge_index: th.Tensor, num_nodes: int) -> th.Tensor:
         self-loops.
     num_nodes : int
         Number of nodes.
+    dtype : torch.dtype
+        Of the values: that of the node features it will multiply.
     """
     src, dst = edge_index
     if len(src) > 1 and not bool((src[1:] >= src[:-1]).all()):
         order = th.argsort(src, stable=True)
         src, dst = src[order], dst[order]
     degree = th.bincount(src, minlength=num_nodes) + 1  # + the self-loop
-    inv_sqrt = degree.to(th.float32).rsqrt()
+    inv_sqrt = degree.to(dtype).rsqrt()
     crow = th.zeros(num_nodes + 1, dtype=th.long, device=src.device)
     th.cumsum(degree, 0, out=crow[1:])
     # Row r holds its self-loop at crow[r], then its edges in arrival order; edge e (the
     # src[e]-th row) therefore moves from position e to e + src[e] + 1.
     cols = th.empty(len(src) + num_nodes, dtype=th.long, device=src.device)
-    values = th.empty(len(src) + num_nodes, dtype=th.float32, device=src.device)
+    values = th.empty(len(src) + num_nodes, dtype=dtype, device=src.device)
     loops = crow[:-1]
     cols[loops] = th.arange(num_nodes, device=src.device)
     values[loops] = inv_sqrt * inv_sqrt
