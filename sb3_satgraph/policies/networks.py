@@ -168,10 +168,9 @@ def _neighbour_attention(
     x_r = apply_linear(gat.lin_r, query).view(-1, 1, heads, channels)
     scores = _attention_scores(gat, F.leaky_relu(x_l + x_r, gat.negative_slope))  # (B, 4, H)
     alpha = th.softmax(scores.masked_fill(no_key, _NO_KEY), dim=1).masked_fill(no_key, 0.0)
-    if heads == 1:  # (B, 1, 4) @ (B, 4, C): the weighted sum as one batched product
-        messages = th.bmm(alpha.transpose(1, 2), x_l.view(*keys.shape[:2], channels))
-    else:
-        messages = (alpha.unsqueeze(-1) * x_l).sum(dim=1)
+    # A product and a sum, not a (B, 1, 4) @ (B, 4, C) bmm: MKL's batched product of
+    # these tiny matrices is 3x slower forward and backward (AMD EPYC, MKL 2024.2).
+    messages = (alpha.unsqueeze(-1) * x_l).sum(dim=1)
     return _attention_output(gat, messages, query)
 
 

@@ -96,7 +96,10 @@ class PlaceSegments:
 
     def mean(self, rows: th.Tensor) -> th.Tensor:
         """``(B, d)`` mean of each sample's rows, differentiable (0 for a sample without)."""
-        sums = _SegmentSum.apply(rows, self)
+        if rows.requires_grad and th.is_grad_enabled():
+            sums = _SegmentSum.apply(rows, self)
+        else:  # acting: an autograd function costs tens of microseconds even then
+            sums = self.sum(rows)
         return sums / self.counts.clamp(min=1).to(rows.dtype).unsqueeze(1)
 
     def spread(self, weights: th.Tensor, per_sample: th.Tensor) -> th.Tensor:

@@ -112,7 +112,12 @@ class _SymmetricSparseProduct(th.autograd.Function):
 
 
 def symmetric_spmm(adjacency: th.Tensor, x: th.Tensor) -> th.Tensor:
-    """``adjacency @ x`` with a backward that needs no transpose (``adjacency`` symmetric)."""
+    """``adjacency @ x`` with a backward that needs no transpose (``adjacency`` symmetric).
+
+    Without a gradient to take (acting) it is the plain product: an autograd function
+    costs tens of microseconds per call even then."""
+    if not (x.requires_grad and th.is_grad_enabled()):
+        return csr_matmul(adjacency, x)
     return _SymmetricSparseProduct.apply(adjacency, x)
 
 
