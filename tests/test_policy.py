@@ -134,6 +134,36 @@ def test_spread_with_ones_is_the_product_and_a_ones_column():
     th.testing.assert_close(leaf.grad, dense.t() @ th.ones(n, 3))
 
 
+@pytest.mark.parametrize("with_bias", [True, False])
+def test_narrow_linear_gives_linear_and_its_gradients(with_bias):
+    """Layer 1's linear (``_narrow_linear``): F.linear's outputs bit for bit, and the
+    weight and bias gradients of autograd's own F.linear, with the weight gradient formed
+    the other way round."""
+    from sb3_satgraph.policies.networks import _narrow_linear
+
+    th.manual_seed(0)
+    x = th.randn(300, 7, dtype=th.float64)
+    weight = th.randn(16, 7, dtype=th.float64, requires_grad=True)
+    bias = th.randn(16, dtype=th.float64, requires_grad=True) if with_bias else None
+    out = _narrow_linear(x, weight, bias)
+    expected = th.nn.functional.linear(x, weight, bias)
+    assert th.equal(out, expected)
+    assert out.grad_fn is not None and "ConstantInputLinear" in type(out.grad_fn).__name__
+    inputs = (weight, bias) if with_bias else (weight,)
+    grad = th.randn_like(out)
+    got = th.autograd.grad(out, inputs, grad)
+    want = th.autograd.grad(expected, inputs, grad)
+    for a, b in zip(got, want, strict=True):
+        th.testing.assert_close(a, b)
+    assert th.autograd.gradcheck(lambda w: _narrow_linear(x, w, bias), (weight,))
+    # An input that takes a gradient, or no gradient at all: plain F.linear.
+    assert "ConstantInputLinear" not in type(
+        _narrow_linear(x.clone().requires_grad_(True), weight, bias).grad_fn
+    ).__name__
+    with th.no_grad():
+        assert th.equal(_narrow_linear(x, weight, bias), expected)
+
+
 def _ppo(gnn="hetero", algo=PPO, policy=SATGraphPolicy, **env_options):
     env = SATGraphEnv(grid_size=7, num_targets=2, max_steps=40, **env_options)
     return algo(
