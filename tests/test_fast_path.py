@@ -9,6 +9,7 @@ real observations of 11x11, 15x15 and 21x21 maps.
 from __future__ import annotations
 
 import copy
+
 import numpy as np
 import pytest
 import torch as th

@@ -157,9 +157,10 @@ def test_narrow_linear_gives_linear_and_its_gradients(with_bias):
         th.testing.assert_close(a, b)
     assert th.autograd.gradcheck(lambda w: _narrow_linear(x, w, bias), (weight,))
     # An input that takes a gradient, or no gradient at all: plain F.linear.
-    assert "ConstantInputLinear" not in type(
-        _narrow_linear(x.clone().requires_grad_(True), weight, bias).grad_fn
-    ).__name__
+    assert (
+        "ConstantInputLinear"
+        not in type(_narrow_linear(x.clone().requires_grad_(True), weight, bias).grad_fn).__name__
+    )
     with th.no_grad():
         assert th.equal(_narrow_linear(x, weight, bias), expected)
 

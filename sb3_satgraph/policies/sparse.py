@@ -22,9 +22,7 @@ import torch as th
 from torch_geometric.nn import GCNConv
 
 
-def gcn_adjacency(
-    edge_index: th.Tensor, num_nodes: int, dtype: th.dtype = th.float32
-) -> th.Tensor:
+def gcn_adjacency(edge_index: th.Tensor, num_nodes: int, dtype: th.dtype = th.float32) -> th.Tensor:
     """``D^-1/2 (A + I) D^-1/2`` of a symmetric edge list, as a CSR tensor.
 
     Parameters
