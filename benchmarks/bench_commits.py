@@ -64,6 +64,10 @@ def main() -> None:
     if args.pairs < 1:
         raise ValueError(f"--pairs must be at least 1, got {args.pairs}")
     root = HERE.parent
+    sys.path.insert(0, str(HERE))
+    from bench_policy import machine
+
+    print(f"machine: {machine()}", flush=True)
     base = {**os.environ, "GLIBC_TUNABLES": os.environ.get("GLIBC_TUNABLES", ALLOCATOR_TUNABLES)}
     with tempfile.TemporaryDirectory() as folder:
         worktree = Path(folder) / "before"

@@ -59,6 +59,21 @@ except ImportError:  # pragma: no cover - older package
 ENV_ID = "SATGraph-SAT-v0"
 
 
+def machine() -> str:
+    """The CPU and the kernels torch picks on it: ratios between builds and networks
+    depend on both (an AMD EPYC with AVX2 and an Intel CPU with AVX-512 differ)."""
+    model = "unknown CPU"
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            model = next(
+                line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")
+            )
+    except (OSError, StopIteration):
+        pass
+    capability = th.backends.cpu.get_cpu_capability()
+    return f"{model}, {os.cpu_count()} cores, torch CPU capability {capability}"
+
+
 def env_kwargs(channels: bool) -> dict:
     return {"observation_channels": list(EXTRA_CHANNELS)} if channels else {}
 
@@ -249,6 +264,7 @@ def main() -> None:
         )
         return
     obs = collect(1024)
+    print(f"machine: {machine()}")
     print(
         f"torch threads: {th.get_num_threads()}; "
         f"GLIBC_TUNABLES={os.environ.get('GLIBC_TUNABLES', '(unset)')}"
