@@ -6,6 +6,13 @@ backward, optimizer step of PPO's loss, minibatch 256, the fine-tuning config) a
 batch-1 decisions, plus the split of one update's wall-clock between decoding the
 observation, the network's forward and the backward + step. The model is built as the
 shipped ones are (``observation_channels`` and ``abstract_input="pooled"``).
+
+It then splits PPO's own update (minibatches from the decoded rollout, as
+``GraphRolloutBuffer`` hands them over) by wall-clock: assembly, layer 3's
+``PlaceReadouts`` forward and backward, the rest of the forward and backward, clipping and
+the optimizer step. Use that split for sizes: ``torch.profiler``'s per-operator times
+inflated the place-sized operators two- to threefold against it on an AMD EPYC (session
+9), so its table is for ranking operators.
 """
 
 from __future__ import annotations
@@ -19,7 +26,13 @@ from bench_policy import collect, make_policy, ppo_update
 from torch.profiler import ProfilerActivity, profile
 
 from sb3_satgraph.cli import restart_with_tuned_allocator
-from sb3_satgraph.policies.decode import decode_observation
+from sb3_satgraph.policies import pooling
+from sb3_satgraph.policies.decode import (
+    ROLLOUT_SAMPLES,
+    DecodedRollout,
+    RolloutSamples,
+    decode_observation,
+)
 
 
 def split_update(policy, tensors, batch: int, repeats: int) -> dict[str, float]:
@@ -46,6 +59,74 @@ def split_update(policy, tensors, batch: int, repeats: int) -> dict[str, float]:
     return {k: 1e3 * v / repeats for k, v in totals.items()}
 
 
+def split_decoded_update(policy, tensors, batch: int, repeats: int) -> dict[str, float]:
+    """Milliseconds per update of PPO's path (``GraphRolloutBuffer``), part by part.
+
+    ``DecodedRollout.batch`` and ``PlaceReadouts``' forward and backward are timed by
+    wrapping them; the other parts are what is left of the forward and of the backward.
+    """
+    rollout = DecodedRollout(tensors)
+    rng = np.random.default_rng(2)
+    n = len(tensors["x"])
+    actions = th.as_tensor(rng.integers(4, size=n))
+    timed = {"assembly": 0.0, "PlaceReadouts forward": 0.0, "PlaceReadouts backward": 0.0}
+
+    def wrap(function, name):
+        def timed_call(*args, **kwargs):
+            start = time.perf_counter()
+            result = function(*args, **kwargs)
+            timed[name] += time.perf_counter() - start
+            return result
+
+        return timed_call
+
+    readouts = pooling.PlaceReadouts
+    saved = rollout.batch, readouts.forward, readouts.backward
+    rollout.batch = wrap(rollout.batch, "assembly")
+    readouts.forward = staticmethod(wrap(readouts.forward, "PlaceReadouts forward"))
+    readouts.backward = staticmethod(wrap(readouts.backward, "PlaceReadouts backward"))
+    walls = {"forward": 0.0, "backward": 0.0, "clip": 0.0, "step": 0.0}
+    policy.set_training_mode(True)
+    try:
+        for repeat in range(repeats + 3):
+            if repeat == 3:  # after warm-up
+                timed.update(dict.fromkeys(timed, 0.0))
+                walls.update(dict.fromkeys(walls, 0.0))
+            idx = th.as_tensor(rng.choice(n, batch, replace=False))
+            start = time.perf_counter()
+            values, log_prob, entropy = policy.evaluate_actions(
+                {ROLLOUT_SAMPLES: RolloutSamples(rollout, idx)}, actions[idx]
+            )
+            loss = -log_prob.mean() + values.square().mean() - 0.01 * entropy.mean()
+            forward = time.perf_counter()
+            policy.optimizer.zero_grad()
+            loss.backward()
+            backward = time.perf_counter()
+            th.nn.utils.clip_grad_norm_(policy.parameters(), 0.5)
+            clipped = time.perf_counter()
+            policy.optimizer.step()
+            done = time.perf_counter()
+            walls["forward"] += forward - start
+            walls["backward"] += backward - forward
+            walls["clip"] += clipped - backward
+            walls["step"] += done - clipped
+    finally:
+        rollout.batch = saved[0]
+        readouts.forward, readouts.backward = staticmethod(saved[1]), staticmethod(saved[2])
+    parts = {
+        "assembly": timed["assembly"],
+        "PlaceReadouts forward": timed["PlaceReadouts forward"],
+        "rest of the forward": walls["forward"]
+        - timed["assembly"]
+        - timed["PlaceReadouts forward"],
+        "PlaceReadouts backward": timed["PlaceReadouts backward"],
+        "rest of the backward": walls["backward"] - timed["PlaceReadouts backward"],
+        "clip": walls["clip"],
+        "step": walls["step"],
+    }
+    return {k: 1e3 * v / repeats for k, v in parts.items()}
+
+
 def main() -> None:
     restart_with_tuned_allocator()
     parser = argparse.ArgumentParser(description=__doc__)
@@ -68,6 +149,11 @@ def main() -> None:
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.rows))
     split = split_update(policy, tensors, args.batch, args.updates)
     print("one update, ms: " + ", ".join(f"{k} {v:.1f}" for k, v in split.items()))
+    parts = split_decoded_update(policy, tensors, args.batch, args.updates)
+    print(
+        f"one update on PPO's path (decoded rollout, minibatch {args.batch}), "
+        f"{sum(parts.values()):.1f} ms: " + ", ".join(f"{k} {v:.1f}" for k, v in parts.items())
+    )
 
     policy.set_training_mode(False)
     singles = [{k: v[i] for k, v in obs.items()} for i in range(200)]
