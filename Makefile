@@ -10,7 +10,7 @@ install: $(STAMP)
 
 # torch is pinned exactly: on these machines 2.13.0 is a CPU build on disk, an unpinned
 # torch would pull a multi-GB CUDA build.
-$(STAMP): setup.cfg pyproject.toml
+$(STAMP): setup.cfg setup.py pyproject.toml sb3_satgraph/policies/_native.c
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet torch==2.13.0

@@ -26,7 +26,7 @@ from bench_policy import collect, make_policy, ppo_update
 from torch.profiler import ProfilerActivity, profile
 
 from sb3_satgraph.cli import restart_with_tuned_allocator
-from sb3_satgraph.policies import pooling
+from sb3_satgraph.policies import native, pooling
 from sb3_satgraph.policies.decode import (
     ROLLOUT_SAMPLES,
     DecodedRollout,
@@ -80,7 +80,8 @@ def split_decoded_update(policy, tensors, batch: int, repeats: int) -> dict[str,
 
         return timed_call
 
-    readouts = pooling.PlaceReadouts
+    # The autograd function that place_readouts calls: the native kernels' where built.
+    readouts = native.NativePlaceReadouts if native.available() else pooling.PlaceReadouts
     saved = rollout.batch, readouts.forward, readouts.backward
     rollout.batch = wrap(rollout.batch, "assembly")
     readouts.forward = staticmethod(wrap(readouts.forward, "PlaceReadouts forward"))

@@ -52,6 +52,7 @@ from sb3_satgraph.policies.decode import (
     PLACE_TO_ABSTRACT,
     PLACE_TO_PLACE,
 )
+from sb3_satgraph.policies import native
 from sb3_satgraph.policies.pooling import (
     PlaceSegments,
     apply_linear,
@@ -315,14 +316,16 @@ class HeteroGraphEncoder(nn.Module):
         last = self.layers[-1]
         gat, gcn = last.convs[PLACE_TO_ABSTRACT], last.convs[PLACE_TO_PLACE]
         segments = place_segments(data)
-        if gat.heads == 1 and place.requires_grad:
+        if gat.heads == 1 and (
+            place.requires_grad or native.usable(place, gat.lin_l.weight, adjacency)
+        ):
             messages, rows, mean = place_readouts(
                 gat, place, abstract, adjacency, neighbors.reshape(-1), segments
             )
             abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
         else:
-            # Acting (no gradient: one sparse product is fewer small operations at batch
-            # 1-8) and several heads, by PyTorch's autograd.
+            # Acting without the native kernels (one sparse product is fewer small
+            # operations at batch 1-8 than PlaceReadouts) and several heads.
             if gat.heads == 1:
                 messages = place_attention_pool(gat, place, abstract, segments)
                 abstract = _attention_output(gat, messages.unsqueeze(1), abstract)

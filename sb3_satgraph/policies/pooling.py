@@ -42,6 +42,8 @@ from __future__ import annotations
 import torch as th
 import torch.nn.functional as F
 
+from sb3_satgraph.policies import native
+from sb3_satgraph.policies.native import NativePlaceReadouts
 from sb3_satgraph.policies.sparse import csr_matmul, csr_tensor
 
 
@@ -272,7 +274,8 @@ def place_readouts(
     rows: th.Tensor,
     segments: PlaceSegments,
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-    """Layer 3's readouts with gradients (:class:`PlaceReadouts`).
+    """Layer 3's readouts (:class:`PlaceReadouts`, or :class:`NativePlaceReadouts` where
+    :func:`~sb3_satgraph.policies.native.usable`).
 
     Returns the messages ``(B, D)`` of a one-head bipartite ``GATv2Conv`` from every place
     to its sample's abstract node (before the residual and the bias), ``(A h)`` at ``rows``
@@ -293,9 +296,13 @@ def place_readouts(
     segments : PlaceSegments
         The places' samples.
     """
-    pooled, row_values, mean = PlaceReadouts.apply(
-        places, *_score_inputs(gat, query), segments, gat.negative_slope, adjacency, rows
-    )
+    inputs = (places, *_score_inputs(gat, query), segments, gat.negative_slope, adjacency, rows)
+    if not native.usable(places, gat.lin_l.weight, adjacency):
+        pooled, row_values, mean = PlaceReadouts.apply(*inputs)
+    elif th.is_grad_enabled() and any(t.requires_grad for t in inputs[:4]):
+        pooled, row_values, mean = NativePlaceReadouts.apply(*inputs)
+    else:  # acting: no autograd function, whose call alone costs tens of microseconds
+        pooled, row_values, mean = native.readouts_forward(*inputs)[:3]
     return _messages(gat, pooled, segments), row_values, mean
 
 

@@ -1,0 +1,199 @@
+/* Layer 3's readouts (sb3_satgraph/policies/pooling.py, PlaceReadouts) as fused passes.
+ *
+ * PyTorch runs layer 3's attention and GCN readout as ~25 operators, each a pass over a
+ * place-sized tensor. Here each sample's places are handled together while they are in
+ * cache: one pass for the forward after the keys' matrix product, one for the backward
+ * before the two matrix products (which stay in PyTorch's BLAS). Loaded with ctypes by
+ * sb3_satgraph/policies/native.py, which checks the arguments; this file assumes them
+ * valid: float32, contiguous, widths D and C multiples of 8, int64 indices, each
+ * sample's places one contiguous run [ptr[b], ptr[b + 1]), A symmetric and block-diagonal.
+ *
+ * Samples are split over OpenMP threads and every sum runs in a fixed order within one
+ * sample, so the results do not depend on the number of threads. The library links the
+ * libgomp that torch has already loaded (same soname), so both share one thread pool.
+ *
+ * It is also a CPython extension module with no functions, so that setuptools builds and
+ * installs it like any other (setup.py; optional: without it the PyTorch path runs).
+ */
+#include <Python.h>
+#include <immintrin.h>
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+static inline float sum8(__m256 v)
+{
+    __m128 s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+    s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+    s = _mm_add_ss(s, _mm_movehdup_ps(s));
+    return _mm_cvtss_f32(s);
+}
+
+/* leaky_relu(v) = v > 0 ? v : slope * v, as torch computes it. */
+static inline __m256 leaky(__m256 v, __m256 slope)
+{
+    const __m256 positive = _mm256_cmp_ps(v, _mm256_setzero_ps(), _CMP_GT_OQ);
+    return _mm256_blendv_ps(_mm256_mul_ps(v, slope), v, positive);
+}
+
+int satgraph_native_cpu_ok(void)
+{
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+}
+
+/* Sum of each listed row of the CSR matrix (crow, col, values) times h: out[r] = (A h)[rows[r]]. */
+static void csr_rows(const int64_t *crow, const int64_t *col, const float *values,
+                     const int64_t *rows, int64_t num_rows, const float *h, float *out, int64_t C,
+                     int threads)
+{
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t r = 0; r < num_rows; ++r) {
+        float *o = out + r * C;
+        for (int64_t c = 0; c < C; c += 8) {
+            __m256 acc = _mm256_setzero_ps();
+            for (int64_t k = crow[rows[r]]; k < crow[rows[r] + 1]; ++k)
+                acc = _mm256_fmadd_ps(_mm256_set1_ps(values[k]), _mm256_loadu_ps(h + col[k] * C + c), acc);
+            _mm256_storeu_ps(o + c, acc);
+        }
+    }
+}
+
+/* Forward. In: act (N, D) holding h W^T, q (B, D) = W_r q_b + b_r + b_l, h (N, C), att (D),
+ * ptr (B + 1), the CSR A, rows (R). Out: act = leaky(h W^T + q_b) in place, alpha (N) the
+ * softmax weights, mean_weights (N) = rowsum(A)_j / n_b, pooled (B, C) = sum_j alpha_j h_j,
+ * mean (B, C) = sum_j mean_weights_j h_j, row_values (R, C) = (A h)[rows]. */
+void satgraph_readouts_forward(float *restrict act, const float *restrict q,
+                               const float *restrict h, const float *restrict att,
+                               const int64_t *restrict ptr, const int64_t *restrict crow,
+                               const int64_t *restrict col, const float *restrict values,
+                               const int64_t *restrict rows, int64_t num_rows,
+                               float *restrict alpha, float *restrict mean_weights,
+                               float *restrict pooled, float *restrict mean,
+                               float *restrict row_values, int64_t B, int64_t D, int64_t C,
+                               float negative_slope, int threads)
+{
+    const __m256 slope = _mm256_set1_ps(negative_slope);
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t b = 0; b < B; ++b) {
+        const int64_t lo = ptr[b], hi = ptr[b + 1];
+        const float *qb = q + b * D;
+        float peak = -INFINITY;
+        for (int64_t j = lo; j < hi; ++j) {
+            float *a = act + j * D;
+            __m256 score = _mm256_setzero_ps();
+            for (int64_t d = 0; d < D; d += 8) {
+                const __m256 v = leaky(_mm256_add_ps(_mm256_loadu_ps(a + d), _mm256_loadu_ps(qb + d)), slope);
+                _mm256_storeu_ps(a + d, v);
+                score = _mm256_fmadd_ps(v, _mm256_loadu_ps(att + d), score);
+            }
+            alpha[j] = sum8(score);
+            if (alpha[j] > peak) peak = alpha[j];
+            float row_sum = 0.f;
+            for (int64_t k = crow[j]; k < crow[j + 1]; ++k) row_sum += values[k];
+            mean_weights[j] = row_sum / (float)(hi - lo);
+        }
+        float total = 0.f;
+        for (int64_t j = lo; j < hi; ++j) {
+            alpha[j] = expf(alpha[j] - peak);
+            total += alpha[j];
+        }
+        for (int64_t j = lo; j < hi; ++j) alpha[j] /= total;
+        /* 32 columns at a time: 8 accumulators stay in registers over the sample. */
+        for (int64_t c = 0; c < C; c += 32) {
+            const int blocks = (int)((C - c < 32 ? C - c : 32) / 8);
+            __m256 p[4], m[4];
+            for (int k = 0; k < 4; ++k) p[k] = m[k] = _mm256_setzero_ps();
+            for (int64_t j = lo; j < hi; ++j) {
+                const float *x = h + j * C + c;
+                const __m256 weight = _mm256_set1_ps(alpha[j]), mean_weight = _mm256_set1_ps(mean_weights[j]);
+                for (int k = 0; k < blocks; ++k) {
+                    const __m256 v = _mm256_loadu_ps(x + 8 * k);
+                    p[k] = _mm256_fmadd_ps(weight, v, p[k]);
+                    m[k] = _mm256_fmadd_ps(mean_weight, v, m[k]);
+                }
+            }
+            for (int k = 0; k < blocks; ++k) {
+                _mm256_storeu_ps(pooled + b * C + c + 8 * k, p[k]);
+                _mm256_storeu_ps(mean + b * C + c + 8 * k, m[k]);
+            }
+        }
+    }
+    csr_rows(crow, col, values, rows, num_rows, h, row_values, C, threads);
+}
+
+/* Backward. In: the forward's h, act, alpha, mean_weights, att, ptr, the CSR A and rows,
+ * and the gradients of pooled (B, C), row_values (R, C) and mean (B, C). Out: grad_act
+ * (N, D) = d loss / d (h W^T + q_b); grad_h (N, C), all of h's gradient except the keys'
+ * transform (grad_act W, which the caller adds); grad_query (B, D) = sum_j grad_act_j;
+ * grad_att_parts (B, D), sample b's share of att's gradient. scratch: (N). */
+void satgraph_readouts_backward(const float *restrict h, const float *restrict act,
+                                const float *restrict alpha, const float *restrict mean_weights,
+                                const float *restrict att, const int64_t *restrict ptr,
+                                const int64_t *restrict crow, const int64_t *restrict col,
+                                const float *restrict values, const int64_t *restrict rows,
+                                int64_t num_rows, const float *restrict grad_pooled,
+                                const float *restrict grad_rows, const float *restrict grad_mean,
+                                float *restrict grad_act, float *restrict grad_h,
+                                float *restrict grad_query, float *restrict grad_att_parts,
+                                float *restrict scratch, int64_t B, int64_t D, int64_t C,
+                                float negative_slope, int threads)
+{
+    const __m256 slope = _mm256_set1_ps(negative_slope);
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t b = 0; b < B; ++b) {
+        const int64_t lo = ptr[b], hi = ptr[b + 1];
+        const float *gp = grad_pooled + b * C, *gm = grad_mean + b * C;
+        float expected = 0.f; /* sum_k alpha_k grad_alpha_k */
+        for (int64_t j = lo; j < hi; ++j) {
+            const float *x = h + j * C;
+            float *g = grad_h + j * C;
+            const __m256 weight = _mm256_set1_ps(alpha[j]), mean_weight = _mm256_set1_ps(mean_weights[j]);
+            __m256 dot = _mm256_setzero_ps();
+            for (int64_t c = 0; c < C; c += 8) {
+                const __m256 pooled_grad = _mm256_loadu_ps(gp + c);
+                dot = _mm256_fmadd_ps(_mm256_loadu_ps(x + c), pooled_grad, dot);
+                _mm256_storeu_ps(g + c, _mm256_fmadd_ps(weight, pooled_grad,
+                                                        _mm256_mul_ps(mean_weight, _mm256_loadu_ps(gm + c))));
+            }
+            scratch[j] = sum8(dot); /* d pooled / d alpha_j */
+            expected += alpha[j] * scratch[j];
+        }
+        float *gq = grad_query + b * D, *ga = grad_att_parts + b * D;
+        memset(gq, 0, sizeof(float) * D);
+        memset(ga, 0, sizeof(float) * D);
+        for (int64_t j = lo; j < hi; ++j) {
+            const float score_grad = alpha[j] * (scratch[j] - expected); /* softmax backward */
+            const __m256 s = _mm256_set1_ps(score_grad);
+            const float *a = act + j * D;
+            float *g = grad_act + j * D;
+            for (int64_t d = 0; d < D; d += 8) {
+                const __m256 activated = _mm256_loadu_ps(a + d);
+                const __m256 v = _mm256_mul_ps(s, _mm256_loadu_ps(att + d));
+                /* leaky_relu's backward from its output: the output's sign is the input's. */
+                const __m256 positive = _mm256_cmp_ps(activated, _mm256_setzero_ps(), _CMP_GT_OQ);
+                const __m256 pre = _mm256_blendv_ps(_mm256_mul_ps(v, slope), v, positive);
+                _mm256_storeu_ps(g + d, pre);
+                _mm256_storeu_ps(gq + d, _mm256_add_ps(_mm256_loadu_ps(gq + d), pre));
+                _mm256_storeu_ps(ga + d, _mm256_fmadd_ps(s, activated, _mm256_loadu_ps(ga + d)));
+            }
+        }
+    }
+    /* The rows' gradient, scattered serially: a padded row may point into another sample. */
+    for (int64_t r = 0; r < num_rows; ++r)
+        for (int64_t k = crow[rows[r]]; k < crow[rows[r] + 1]; ++k) {
+            const __m256 v = _mm256_set1_ps(values[k]);
+            float *g = grad_h + col[k] * C;
+            for (int64_t c = 0; c < C; c += 8)
+                _mm256_storeu_ps(g + c, _mm256_fmadd_ps(v, _mm256_loadu_ps(grad_rows + r * C + c),
+                                                        _mm256_loadu_ps(g + c)));
+        }
+}
+
+static struct PyModuleDef native_module = {
+    PyModuleDef_HEAD_INIT, "_native",
+    "Fused kernels of layer 3's readouts, called through ctypes (sb3_satgraph.policies.native).",
+    -1, NULL,
+};
+
+PyMODINIT_FUNC PyInit__native(void) { return PyModule_Create(&native_module); }

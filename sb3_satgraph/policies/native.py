@@ -1,0 +1,174 @@
+"""The optional native kernels of layer 3's readouts (``_native.c``), through ctypes.
+
+:class:`~sb3_satgraph.policies.pooling.PlaceReadouts` computes layer 3's attention into the
+abstract node and its GCN readout in PyTorch as ~25 operators, each a pass over a
+place-sized tensor. :class:`NativePlaceReadouts` computes the same function with one fused
+pass per sample for the forward and one for the backward, while a sample's places are in
+cache; the keys' transform and the two matrix products of the backward stay in PyTorch's
+BLAS. On a minibatch of 128 this made a PPO update x1.14-1.17 faster (``docs/design.md``,
+"Native readouts").
+
+The kernels are used when all of these hold, and the PyTorch path runs otherwise:
+
+* the extension was built (``setup.py``: x86-64 with a C compiler and OpenMP) and the CPU
+  has AVX2 and FMA;
+* ``SATGRAPH_NATIVE`` is not ``0`` (read at import; :func:`disabled` switches it off for a
+  block, e.g. to compare the two paths);
+* the tensors are float32 on the CPU and the widths are multiples of 8 (hidden_dim 64
+  qualifies), the adjacency's indices int64.
+
+The results do not depend on the thread count (each sample is summed in a fixed order).
+They differ from the PyTorch path by float32 rounding only: ``tests/test_native.py``
+compares both, forward and backward.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+from collections.abc import Iterator
+
+import torch as th
+
+__all__ = ["NativePlaceReadouts", "available", "disabled", "usable"]
+
+_POINTER, _INT64, _FLOAT, _INT = ctypes.c_void_p, ctypes.c_int64, ctypes.c_float, ctypes.c_int
+
+
+def _load() -> ctypes.CDLL | None:
+    try:
+        from sb3_satgraph.policies import _native
+    except ImportError:  # not built: no compiler, another CPU architecture, ...
+        return None
+    # torch is imported (above), so the library's libgomp.so.1 resolves to torch's own.
+    library = ctypes.CDLL(_native.__file__)
+    if not library.satgraph_native_cpu_ok():
+        return None
+    library.satgraph_readouts_forward.argtypes = [_POINTER] * 9 + [_INT64] + [_POINTER] * 5 + [
+        _INT64,
+        _INT64,
+        _INT64,
+        _FLOAT,
+        _INT,
+    ]
+    library.satgraph_readouts_backward.argtypes = [_POINTER] * 10 + [_INT64] + [_POINTER] * 8 + [
+        _INT64,
+        _INT64,
+        _INT64,
+        _FLOAT,
+        _INT,
+    ]
+    return library
+
+
+_LIBRARY = _load()
+_enabled = os.environ.get("SATGRAPH_NATIVE", "1") != "0"
+
+
+def available() -> bool:
+    """Whether the kernels were built, load, suit this CPU and are switched on."""
+    return _LIBRARY is not None and _enabled
+
+
+@contextlib.contextmanager
+def disabled() -> Iterator[None]:
+    """Run the PyTorch path inside the block (for comparisons and tests)."""
+    global _enabled
+    saved, _enabled = _enabled, False
+    try:
+        yield
+    finally:
+        _enabled = saved
+
+
+def usable(h: th.Tensor, weight: th.Tensor, adjacency: th.Tensor) -> bool:
+    """Whether :class:`NativePlaceReadouts` takes these arguments (see the module text)."""
+    return (
+        available()
+        and h.dtype == th.float32
+        and weight.dtype == th.float32
+        and adjacency.values().dtype == th.float32
+        and adjacency.crow_indices().dtype == th.int64
+        and h.device.type == "cpu"
+        and h.dim() == 2
+        and h.shape[1] % 8 == 0
+        and weight.shape[0] % 8 == 0
+    )
+
+
+def _address(tensor: th.Tensor) -> int:
+    return tensor.data_ptr()
+
+
+def readouts_forward(h, query_rows, weight, att, segments, slope, adjacency, rows):
+    """The forward of :class:`NativePlaceReadouts` without autograd (acting uses it too).
+
+    Returns ``pooled``, ``row_values``, ``mean`` and, for the backward, ``activated``,
+    ``alpha`` and the mean's weights.
+    """
+    h, query_rows, att, rows = (t.contiguous() for t in (h, query_rows, att, rows))
+    num_graphs, width = segments.num_graphs, h.shape[1]
+    activated = h @ weight.t()  # the keys' transform, by BLAS; the kernel adds the query
+    alpha, mean_weights = h.new_empty(len(h)), h.new_empty(len(h))
+    pooled, mean = h.new_empty(num_graphs, width), h.new_empty(num_graphs, width)
+    row_values = h.new_empty(len(rows), width)
+    crow, col, values = adjacency.crow_indices(), adjacency.col_indices(), adjacency.values()
+    _LIBRARY.satgraph_readouts_forward(
+        *map(_address, (activated, query_rows, h, att, segments.ptr, crow, col, values, rows)),
+        len(rows),
+        *map(_address, (alpha, mean_weights, pooled, mean, row_values)),
+        num_graphs,
+        activated.shape[1],
+        width,
+        float(slope),
+        th.get_num_threads(),
+    )
+    return pooled, row_values, mean, activated, alpha, mean_weights
+
+
+class NativePlaceReadouts(th.autograd.Function):
+    """:class:`~sb3_satgraph.policies.pooling.PlaceReadouts` by the native kernels: the
+    same arguments, outputs and gradients (to float32 rounding)."""
+
+    @staticmethod
+    def forward(ctx, h, query_rows, weight, att, segments, slope, adjacency, rows):
+        pooled, row_values, mean, activated, alpha, mean_weights = readouts_forward(
+            h, query_rows, weight, att, segments, slope, adjacency, rows
+        )
+        ctx.segments, ctx.slope, ctx.adjacency = segments, slope, adjacency
+        ctx.save_for_backward(h, weight, att, activated, alpha, mean_weights, rows.contiguous())
+        return pooled, row_values, mean
+
+    @staticmethod
+    def backward(ctx, grad_pooled, grad_rows, grad_mean):
+        h, weight, att, activated, alpha, mean_weights, rows = ctx.saved_tensors
+        segments, adjacency = ctx.segments, ctx.adjacency
+        num_graphs, depth = segments.num_graphs, activated.shape[1]
+        grads = [g.contiguous() for g in (grad_pooled, grad_rows, grad_mean)]
+        grad_activated, grad_h = th.empty_like(activated), th.empty_like(h)
+        grad_query, grad_att = h.new_empty(num_graphs, depth), h.new_empty(num_graphs, depth)
+        scratch = h.new_empty(len(h))
+        crow, col, values = adjacency.crow_indices(), adjacency.col_indices(), adjacency.values()
+        _LIBRARY.satgraph_readouts_backward(
+            *map(_address, (h, activated, alpha, mean_weights, att, segments.ptr)),
+            *map(_address, (crow, col, values, rows)),
+            len(rows),
+            *map(_address, (*grads, grad_activated, grad_h, grad_query, grad_att, scratch)),
+            num_graphs,
+            depth,
+            h.shape[1],
+            float(ctx.slope),
+            th.get_num_threads(),
+        )
+        grad_h.addmm_(grad_activated, weight)
+        return (
+            grad_h,
+            grad_query,
+            grad_activated.t() @ h,
+            grad_att.sum(0),
+            None,
+            None,
+            None,
+            None,
+        )
