@@ -64,6 +64,8 @@ def split_decoded_update(policy, tensors, batch: int, repeats: int) -> dict[str,
 
     ``DecodedRollout.batch`` and ``PlaceReadouts``' forward and backward are timed by
     wrapping them; the other parts are what is left of the forward and of the backward.
+    Where the native kernels are built, the "PlaceReadouts" parts are those of
+    ``NativeGCNTail``, which also holds layer 2's GCN.
     """
     rollout = DecodedRollout(tensors)
     rng = np.random.default_rng(2)
@@ -80,8 +82,8 @@ def split_decoded_update(policy, tensors, batch: int, repeats: int) -> dict[str,
 
         return timed_call
 
-    # The autograd function that place_readouts calls: the native kernels' where built.
-    readouts = native.NativePlaceReadouts if native.available() else pooling.PlaceReadouts
+    # Where the native kernels are built, layer 2's GCN runs inside their function too.
+    readouts = native.NativeGCNTail if native.available() else pooling.PlaceReadouts
     saved = rollout.batch, readouts.forward, readouts.backward
     rollout.batch = wrap(rollout.batch, "assembly")
     readouts.forward = staticmethod(wrap(readouts.forward, "PlaceReadouts forward"))

@@ -12,6 +12,7 @@ import platform
 
 import pytest
 import torch as th
+import torch.nn.functional as F
 
 from sb3_satgraph.policies import native
 from sb3_satgraph.policies.pooling import PlaceReadouts, PlaceSegments
@@ -34,15 +35,18 @@ def test_the_kernels_are_built_where_they_can_be():
     assert native.available()
 
 
-def _problem(counts, width, depth, seed=0, dtype=th.float32):
+def _problem(counts, width, depth, seed=0):
+    """Layer 1's pre-activation, layer 2's GCN weights and layer 3's attention inputs."""
     gen = th.Generator().manual_seed(seed)
     counts_t = th.as_tensor(counts)
     batch = th.repeat_interleave(th.arange(len(counts)), counts_t)
-    h = th.randn(len(batch), width, generator=gen, dtype=dtype)
-    query_rows = th.randn(len(counts), depth, generator=gen, dtype=dtype)
-    weight = th.randn(depth, width, generator=gen, dtype=dtype) / width**0.5
-    att = th.randn(depth, generator=gen, dtype=dtype)
-    inputs = [t.requires_grad_() for t in (h, query_rows, weight, att)]
+    z1 = th.randn(len(batch), width, generator=gen)
+    weight2 = th.randn(width, width, generator=gen) / width**0.5
+    bias2 = 0.1 * th.randn(width, generator=gen)
+    query_rows = th.randn(len(counts), depth, generator=gen)
+    weight3 = th.randn(depth, width, generator=gen) / width**0.5
+    att = th.randn(depth, generator=gen)
+    inputs = [t.requires_grad_() for t in (z1, weight2, bias2, query_rows, weight3, att)]
     segments = PlaceSegments(batch, len(counts), counts_t)
     adjacency = _block_adjacency(counts, seed)
     # Each sample's first and last place, and place 0 for every sample as a padded
@@ -53,12 +57,29 @@ def _problem(counts, width, depth, seed=0, dtype=th.float32):
     return batch, inputs, segments, adjacency, rows
 
 
-def _outputs_and_grads(function, inputs, segments, adjacency, rows, seed=3):
-    outputs = function.apply(*inputs, segments, 0.2, adjacency, rows)
+def _by_pytorch(z1, weight2, bias2, query_rows, weight3, att, segments, slope, adjacency, rows):
+    """What NativeGCNTail computes, by the package's PyTorch path."""
+    spread = adjacency.to(z1.dtype) @ th.relu(z1)
+    h2 = th.relu(F.linear(spread, weight2, bias2))
+    return PlaceReadouts.apply(h2, query_rows, weight3, att, segments, slope, adjacency, rows)
+
+
+def _by_autograd(batch, z1, weight2, bias2, query_rows, weight3, att, slope, adjacency, rows):
+    """The plain formulas (dense A, PyTorch's autograd), for float64."""
+    dense = adjacency.to_dense().to(z1.dtype)
+    h2 = th.relu(F.linear(dense @ th.relu(z1), weight2, bias2))
+    return _readouts_by_autograd(batch, h2, query_rows, weight3, att, slope, adjacency, rows)
+
+
+def _outputs_and_grads(outputs, inputs, seed=3):
     gen = th.Generator().manual_seed(seed)
-    upstream = [th.randn(o.shape, generator=gen, dtype=o.dtype) for o in outputs]
+    upstream = [th.randn(o.shape, generator=gen).to(o.dtype) for o in outputs]
     grads = th.autograd.grad(outputs, inputs, upstream)
-    return [o.detach() for o in outputs], list(grads)
+    return [o.detach() for o in outputs] + list(grads)
+
+
+def _native(inputs, segments, adjacency, rows):
+    return native.NativeGCNTail.apply(*inputs, segments, 0.2, adjacency, rows)
 
 
 @needs_native
@@ -68,31 +89,28 @@ def _outputs_and_grads(function, inputs, segments, adjacency, rows, seed=3):
 )
 def test_native_matches_the_pytorch_path_and_autograd(counts, width, depth):
     batch, inputs, segments, adjacency, rows = _problem(counts, width, depth)
-    got = _outputs_and_grads(native.NativePlaceReadouts, inputs, segments, adjacency, rows)
-    torch_path = _outputs_and_grads(PlaceReadouts, inputs, segments, adjacency, rows)
-    # The plain formulas by autograd in float64: the reference both are held to.
+    got = _outputs_and_grads(_native(inputs, segments, adjacency, rows), inputs)
+    pytorch = _outputs_and_grads(_by_pytorch(*inputs, segments, 0.2, adjacency, rows), inputs)
     inputs64 = [t.detach().double().requires_grad_() for t in inputs]
-    plain = _readouts_by_autograd(batch, *inputs64, 0.2, adjacency, rows)
-    gen = th.Generator().manual_seed(3)
-    upstream = [th.randn(o.shape, generator=gen, dtype=th.float32).double() for o in plain]
-    reference = [[o.detach() for o in plain], list(th.autograd.grad(plain, inputs64, upstream))]
-    for ours, theirs, want in zip(
-        got[0] + got[1], torch_path[0] + torch_path[1], reference[0] + reference[1], strict=True
-    ):
-        scale = float(want.abs().max()) or 1.0
-        assert float((ours.double() - want).abs().max()) <= 2e-5 * scale
-        assert float((ours - theirs).abs().max()) <= 2e-5 * scale
+    want = _outputs_and_grads(_by_autograd(batch, *inputs64, 0.2, adjacency, rows), inputs64)
+    assert len(got) == len(pytorch) == len(want) == 9
+    for ours, theirs, reference in zip(got, pytorch, want, strict=True):
+        # Both float32 paths round; the kernels may not round worse than PyTorch's. (Sums
+        # over hundreds of places that cancel leave ~5e-4 of the largest entry to both.)
+        scale = float(reference.abs().max()) or 1.0
+        ours_error = float((ours.double() - reference).abs().max())
+        pytorch_error = float((theirs.double() - reference).abs().max())
+        assert ours_error <= 2 * pytorch_error + 1e-6 * scale
 
 
 @needs_native
 def test_a_sample_without_places_gets_zeros_and_finite_gradients():
     batch, inputs, segments, adjacency, rows = _problem([3, 0, 2], 8, 8)
-    (pooled, row_values, mean), grads = _outputs_and_grads(
-        native.NativePlaceReadouts, inputs, segments, adjacency, rows
-    )
+    got = _outputs_and_grads(_native(inputs, segments, adjacency, rows), inputs)
+    pooled, row_values, mean, *grads = got
     assert th.equal(pooled[1], th.zeros(8)) and th.equal(mean[1], th.zeros(8))
     assert all(bool(th.isfinite(g).all()) for g in grads)
-    assert th.equal(grads[1][1], th.zeros(8))  # no place attended: no query gradient
+    assert th.equal(grads[3][1], th.zeros(8))  # no place attended: no query gradient
 
 
 @needs_native
@@ -101,19 +119,20 @@ def test_same_bits_on_one_thread_and_two():
     threads = th.get_num_threads()
     try:
         th.set_num_threads(2)
-        two = _outputs_and_grads(native.NativePlaceReadouts, inputs, segments, adjacency, rows)
+        two = _outputs_and_grads(_native(inputs, segments, adjacency, rows), inputs)
         th.set_num_threads(1)
-        one = _outputs_and_grads(native.NativePlaceReadouts, inputs, segments, adjacency, rows)
+        one = _outputs_and_grads(_native(inputs, segments, adjacency, rows), inputs)
     finally:
         th.set_num_threads(threads)
-    # Not the BLAS products of the backward (h's and W's gradients): only the kernels' own.
-    for a, b in zip(one[0] + one[1][1:2] + one[1][3:], two[0] + two[1][1:2] + two[1][3:]):
-        assert th.equal(a, b)
+    # The kernels' own results: the outputs, the query's and att's gradients (the others
+    # pass through BLAS products, whose sums may be split by thread).
+    for index in (0, 1, 2, 6, 8):
+        assert th.equal(one[index], two[index])
 
 
 def test_what_the_kernels_do_not_take_goes_to_pytorch():
     _, inputs, _, adjacency, _ = _problem([4, 3], 16, 8)
-    h, _, weight, _ = inputs
+    h, weight = inputs[0], inputs[4]
     assert not native.usable(h.double(), weight.double(), adjacency)
     assert not native.usable(h[:, :12], weight[:, :12], adjacency)  # width not a multiple of 8
     assert not native.usable(h, weight[:6], adjacency)  # depth not a multiple of 8

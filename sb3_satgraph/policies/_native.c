@@ -122,40 +122,30 @@ void satgraph_readouts_forward(float *restrict act, const float *restrict q,
     csr_rows(crow, col, values, rows, num_rows, h, row_values, C, threads);
 }
 
-/* Backward. In: the forward's h, act, alpha, mean_weights, att, ptr, the CSR A and rows,
- * and the gradients of pooled (B, C), row_values (R, C) and mean (B, C). Out: grad_act
- * (N, D) = d loss / d (h W^T + q_b); grad_h (N, C), all of h's gradient except the keys'
- * transform (grad_act W, which the caller adds); grad_query (B, D) = sum_j grad_act_j;
- * grad_att_parts (B, D), sample b's share of att's gradient. scratch: (N). */
-void satgraph_readouts_backward(const float *restrict h, const float *restrict act,
-                                const float *restrict alpha, const float *restrict mean_weights,
-                                const float *restrict att, const int64_t *restrict ptr,
-                                const int64_t *restrict crow, const int64_t *restrict col,
-                                const float *restrict values, const int64_t *restrict rows,
-                                int64_t num_rows, const float *restrict grad_pooled,
-                                const float *restrict grad_rows, const float *restrict grad_mean,
-                                float *restrict grad_act, float *restrict grad_h,
-                                float *restrict grad_query, float *restrict grad_att_parts,
-                                float *restrict scratch, int64_t B, int64_t D, int64_t C,
-                                float negative_slope, int threads)
+/* Backward, first pass (before the keys' transform's gradient). In: the forward's h, act,
+ * alpha, att, ptr and the gradient of pooled (B, C). Out: grad_act (N, D) = d loss / d
+ * (h W^T + q_b), grad_query (B, D) = sum_j grad_act_j, grad_att_parts (B, D), sample b's
+ * share of att's gradient. scratch: (N). */
+void satgraph_readouts_backward_scores(const float *restrict h, const float *restrict act,
+                                       const float *restrict alpha, const float *restrict att,
+                                       const int64_t *restrict ptr,
+                                       const float *restrict grad_pooled,
+                                       float *restrict grad_act, float *restrict grad_query,
+                                       float *restrict grad_att_parts, float *restrict scratch,
+                                       int64_t B, int64_t D, int64_t C, float negative_slope,
+                                       int threads)
 {
     const __m256 slope = _mm256_set1_ps(negative_slope);
 #pragma omp parallel for schedule(static) num_threads(threads)
     for (int64_t b = 0; b < B; ++b) {
         const int64_t lo = ptr[b], hi = ptr[b + 1];
-        const float *gp = grad_pooled + b * C, *gm = grad_mean + b * C;
+        const float *gp = grad_pooled + b * C;
         float expected = 0.f; /* sum_k alpha_k grad_alpha_k */
         for (int64_t j = lo; j < hi; ++j) {
             const float *x = h + j * C;
-            float *g = grad_h + j * C;
-            const __m256 weight = _mm256_set1_ps(alpha[j]), mean_weight = _mm256_set1_ps(mean_weights[j]);
             __m256 dot = _mm256_setzero_ps();
-            for (int64_t c = 0; c < C; c += 8) {
-                const __m256 pooled_grad = _mm256_loadu_ps(gp + c);
-                dot = _mm256_fmadd_ps(_mm256_loadu_ps(x + c), pooled_grad, dot);
-                _mm256_storeu_ps(g + c, _mm256_fmadd_ps(weight, pooled_grad,
-                                                        _mm256_mul_ps(mean_weight, _mm256_loadu_ps(gm + c))));
-            }
+            for (int64_t c = 0; c < C; c += 8)
+                dot = _mm256_fmadd_ps(_mm256_loadu_ps(x + c), _mm256_loadu_ps(gp + c), dot);
             scratch[j] = sum8(dot); /* d pooled / d alpha_j */
             expected += alpha[j] * scratch[j];
         }
@@ -179,15 +169,102 @@ void satgraph_readouts_backward(const float *restrict h, const float *restrict a
             }
         }
     }
-    /* The rows' gradient, scattered serially: a padded row may point into another sample. */
-    for (int64_t r = 0; r < num_rows; ++r)
-        for (int64_t k = crow[rows[r]]; k < crow[rows[r] + 1]; ++k) {
-            const __m256 v = _mm256_set1_ps(values[k]);
-            float *g = grad_h + col[k] * C;
-            for (int64_t c = 0; c < C; c += 8)
-                _mm256_storeu_ps(g + c, _mm256_fmadd_ps(v, _mm256_loadu_ps(grad_rows + r * C + c),
-                                                        _mm256_loadu_ps(g + c)));
+}
+
+/* Backward, second pass. In: grad_h (N, C) holding grad_act W (the keys' transform's part
+ * of h's gradient), the forward's h = relu(z), alpha, mean_weights, ptr, the CSR A, rows
+ * (R) and the gradients of pooled, row_values and mean. Out: grad_h = the gradient of z,
+ * relu's mask applied to the sum of every part; bias_parts (B, C), sample b's column sums
+ * of it (a bias's gradient, when z = s W^T + b). row_owner: (R) scratch. */
+void satgraph_readouts_backward_places(float *restrict grad_h, const float *restrict h,
+                                       const float *restrict alpha,
+                                       const float *restrict mean_weights,
+                                       const int64_t *restrict ptr, const int64_t *restrict crow,
+                                       const int64_t *restrict col, const float *restrict values,
+                                       const int64_t *restrict rows, int64_t num_rows,
+                                       const float *restrict grad_pooled,
+                                       const float *restrict grad_rows,
+                                       const float *restrict grad_mean,
+                                       float *restrict bias_parts, int64_t *restrict row_owner,
+                                       int64_t B, int64_t C, int threads)
+{
+    /* The sample whose places a row's entries reach (A is block-diagonal): a padded row
+     * may point into another sample, so rows are scattered by their owner's thread. */
+    for (int64_t r = 0; r < num_rows; ++r) {
+        int64_t lo = 0, hi = B; /* the b with ptr[b] <= rows[r] < ptr[b + 1] */
+        while (hi - lo > 1) {
+            const int64_t mid = (lo + hi) / 2;
+            if (ptr[mid] <= rows[r]) lo = mid; else hi = mid;
         }
+        row_owner[r] = lo;
+    }
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t b = 0; b < B; ++b) {
+        const int64_t lo = ptr[b], hi = ptr[b + 1];
+        for (int64_t r = 0; r < num_rows; ++r) {
+            if (row_owner[r] != b) continue;
+            for (int64_t k = crow[rows[r]]; k < crow[rows[r] + 1]; ++k) {
+                const __m256 v = _mm256_set1_ps(values[k]);
+                float *g = grad_h + col[k] * C;
+                for (int64_t c = 0; c < C; c += 8)
+                    _mm256_storeu_ps(g + c, _mm256_fmadd_ps(v, _mm256_loadu_ps(grad_rows + r * C + c),
+                                                            _mm256_loadu_ps(g + c)));
+            }
+        }
+        const float *gp = grad_pooled + b * C, *gm = grad_mean + b * C;
+        float *bias = bias_parts + b * C;
+        memset(bias, 0, sizeof(float) * C);
+        for (int64_t j = lo; j < hi; ++j) {
+            const __m256 weight = _mm256_set1_ps(alpha[j]), mean_weight = _mm256_set1_ps(mean_weights[j]);
+            float *g = grad_h + j * C;
+            const float *x = h + j * C;
+            for (int64_t c = 0; c < C; c += 8) {
+                __m256 total = _mm256_fmadd_ps(weight, _mm256_loadu_ps(gp + c), _mm256_loadu_ps(g + c));
+                total = _mm256_fmadd_ps(mean_weight, _mm256_loadu_ps(gm + c), total);
+                /* relu's backward: the gradient where the output is positive. */
+                const __m256 positive = _mm256_cmp_ps(_mm256_loadu_ps(x + c), _mm256_setzero_ps(), _CMP_GT_OQ);
+                total = _mm256_and_ps(total, positive);
+                _mm256_storeu_ps(g + c, total);
+                _mm256_storeu_ps(bias + c, _mm256_add_ps(_mm256_loadu_ps(bias + c), total));
+            }
+        }
+    }
+}
+
+/* out_j = sum_k A_jk relu(z_k) (relu_input) or out_j = [z_j > 0] sum_k A_jk g_k (mask):
+ * a GCN aggregation of a relu's output, and its backward through the relu (A symmetric). */
+void satgraph_spread(const int64_t *restrict crow, const int64_t *restrict col,
+                     const float *restrict values, const float *restrict dense,
+                     const float *restrict z, float *restrict out, int64_t N, int64_t C,
+                     int relu_input, int threads)
+{
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t j = 0; j < N; ++j) {
+        float *o = out + j * C;
+        for (int64_t c = 0; c < C; c += 32) {
+            const int blocks = (int)((C - c < 32 ? C - c : 32) / 8);
+            __m256 acc[4];
+            for (int k = 0; k < 4; ++k) acc[k] = _mm256_setzero_ps();
+            for (int64_t e = crow[j]; e < crow[j + 1]; ++e) {
+                const __m256 v = _mm256_set1_ps(values[e]);
+                const float *x = dense + col[e] * C + c;
+                for (int k = 0; k < blocks; ++k) {
+                    __m256 row = _mm256_loadu_ps(x + 8 * k);
+                    /* max(0, x) keeps a NaN input, as torch.relu does */
+                    if (relu_input) row = _mm256_max_ps(_mm256_setzero_ps(), row);
+                    acc[k] = _mm256_fmadd_ps(v, row, acc[k]);
+                }
+            }
+            for (int k = 0; k < blocks; ++k) {
+                if (!relu_input) {
+                    const __m256 positive = _mm256_cmp_ps(_mm256_loadu_ps(z + j * C + c + 8 * k),
+                                                          _mm256_setzero_ps(), _CMP_GT_OQ);
+                    acc[k] = _mm256_and_ps(acc[k], positive);
+                }
+                _mm256_storeu_ps(o + c + 8 * k, acc[k]);
+            }
+        }
+    }
 }
 
 static struct PyModuleDef native_module = {

@@ -31,7 +31,7 @@ from collections.abc import Iterator
 
 import torch as th
 
-__all__ = ["NativePlaceReadouts", "available", "disabled", "usable"]
+__all__ = ["NativeGCNTail", "available", "disabled", "readouts_forward", "usable"]
 
 _POINTER, _INT64, _FLOAT, _INT = ctypes.c_void_p, ctypes.c_int64, ctypes.c_float, ctypes.c_int
 
@@ -45,20 +45,29 @@ def _load() -> ctypes.CDLL | None:
     library = ctypes.CDLL(_native.__file__)
     if not library.satgraph_native_cpu_ok():
         return None
-    library.satgraph_readouts_forward.argtypes = [_POINTER] * 9 + [_INT64] + [_POINTER] * 5 + [
+    library.satgraph_readouts_forward.argtypes = (
+        [_POINTER] * 9
+        + [_INT64]
+        + [_POINTER] * 5
+        + [
+            _INT64,
+            _INT64,
+            _INT64,
+            _FLOAT,
+            _INT,
+        ]
+    )
+    library.satgraph_readouts_backward_scores.argtypes = [_POINTER] * 10 + [
         _INT64,
         _INT64,
         _INT64,
         _FLOAT,
         _INT,
     ]
-    library.satgraph_readouts_backward.argtypes = [_POINTER] * 10 + [_INT64] + [_POINTER] * 8 + [
-        _INT64,
-        _INT64,
-        _INT64,
-        _FLOAT,
-        _INT,
-    ]
+    library.satgraph_readouts_backward_places.argtypes = (
+        [_POINTER] * 9 + [_INT64] + [_POINTER] * 5 + [_INT64, _INT64, _INT]
+    )
+    library.satgraph_spread.argtypes = [_POINTER] * 6 + [_INT64, _INT64, _INT, _INT]
     return library
 
 
@@ -94,6 +103,7 @@ def usable(h: th.Tensor, weight: th.Tensor, adjacency: th.Tensor) -> bool:
         and h.dim() == 2
         and h.shape[1] % 8 == 0
         and weight.shape[0] % 8 == 0
+        and weight.shape[1] % 8 == 0
     )
 
 
@@ -127,45 +137,96 @@ def readouts_forward(h, query_rows, weight, att, segments, slope, adjacency, row
     return pooled, row_values, mean, activated, alpha, mean_weights
 
 
-class NativePlaceReadouts(th.autograd.Function):
-    """:class:`~sb3_satgraph.policies.pooling.PlaceReadouts` by the native kernels: the
-    same arguments, outputs and gradients (to float32 rounding)."""
+def _spread(adjacency: th.Tensor, dense: th.Tensor, z: th.Tensor | None) -> th.Tensor:
+    """``A relu(dense)`` (``z`` None) or ``[z > 0] * (A dense)`` (relu's backward), in C."""
+    out = th.empty_like(dense)
+    crow, col, values = adjacency.crow_indices(), adjacency.col_indices(), adjacency.values()
+    _LIBRARY.satgraph_spread(
+        *map(_address, (crow, col, values, dense, dense if z is None else z, out)),
+        len(dense),
+        dense.shape[1],
+        int(z is None),
+        th.get_num_threads(),
+    )
+    return out
+
+
+class NativeGCNTail(th.autograd.Function):
+    """Layer 2's GCN and layer 3's readouts from layer 1's pre-activation ``z1``, by the
+    native kernels, forward and backward.
+
+    ``h2 = relu((A relu(z1)) W2^T + b2)``, then what
+    :class:`~sb3_satgraph.policies.pooling.PlaceReadouts` returns for ``h2``: the attention
+    pooled ``(B, C)``, ``(A h2)`` at ``rows`` and ``mean_i (A h2)_i``. Taking both layers in
+    one function lets the kernels apply each relu's mask inside a pass they make anyway
+    (no ``relu(z1)`` is stored, and no separate relu backward runs) and sum layer 2's bias
+    gradient on the way. The matrix products stay in PyTorch's BLAS.
+
+    Forward arguments: ``z1`` ``(N, C1)``, ``weight2`` ``(C2, C1)``, ``bias2`` ``(C2,)``,
+    then those of ``PlaceReadouts`` after ``h``: ``query_rows``, ``weight3``, ``att``,
+    segments, slope, the CSR ``A`` and ``rows``.
+    """
 
     @staticmethod
-    def forward(ctx, h, query_rows, weight, att, segments, slope, adjacency, rows):
+    def forward(
+        ctx, z1, weight2, bias2, query_rows, weight3, att, segments, slope, adjacency, rows
+    ):
+        z1 = z1.contiguous()
+        spread = _spread(adjacency, z1, None)
+        h2 = th.addmm(bias2, spread, weight2.t()).relu_()
         pooled, row_values, mean, activated, alpha, mean_weights = readouts_forward(
-            h, query_rows, weight, att, segments, slope, adjacency, rows
+            h2, query_rows, weight3, att, segments, slope, adjacency, rows
         )
         ctx.segments, ctx.slope, ctx.adjacency = segments, slope, adjacency
-        ctx.save_for_backward(h, weight, att, activated, alpha, mean_weights, rows.contiguous())
+        ctx.save_for_backward(
+            z1, spread, weight2, h2, weight3, att, activated, alpha, mean_weights, rows.contiguous()
+        )
         return pooled, row_values, mean
 
     @staticmethod
     def backward(ctx, grad_pooled, grad_rows, grad_mean):
-        h, weight, att, activated, alpha, mean_weights, rows = ctx.saved_tensors
+        z1, spread, weight2, h2, weight3, att, activated, alpha, mean_weights, rows = (
+            ctx.saved_tensors
+        )
         segments, adjacency = ctx.segments, ctx.adjacency
-        num_graphs, depth = segments.num_graphs, activated.shape[1]
-        grads = [g.contiguous() for g in (grad_pooled, grad_rows, grad_mean)]
-        grad_activated, grad_h = th.empty_like(activated), th.empty_like(h)
-        grad_query, grad_att = h.new_empty(num_graphs, depth), h.new_empty(num_graphs, depth)
-        scratch = h.new_empty(len(h))
-        crow, col, values = adjacency.crow_indices(), adjacency.col_indices(), adjacency.values()
-        _LIBRARY.satgraph_readouts_backward(
-            *map(_address, (h, activated, alpha, mean_weights, att, segments.ptr)),
-            *map(_address, (crow, col, values, rows)),
-            len(rows),
-            *map(_address, (*grads, grad_activated, grad_h, grad_query, grad_att, scratch)),
+        num_graphs, depth, width = segments.num_graphs, activated.shape[1], h2.shape[1]
+        grad_pooled, grad_rows, grad_mean = (
+            g.contiguous() for g in (grad_pooled, grad_rows, grad_mean)
+        )
+        grad_activated = th.empty_like(activated)
+        grad_query, grad_att = h2.new_empty(num_graphs, depth), h2.new_empty(num_graphs, depth)
+        scratch = h2.new_empty(len(h2))
+        _LIBRARY.satgraph_readouts_backward_scores(
+            *map(_address, (h2, activated, alpha, att, segments.ptr, grad_pooled)),
+            *map(_address, (grad_activated, grad_query, grad_att, scratch)),
             num_graphs,
             depth,
-            h.shape[1],
+            width,
             float(ctx.slope),
             th.get_num_threads(),
         )
-        grad_h.addmm_(grad_activated, weight)
+        grad_z2 = grad_activated @ weight3  # the keys' transform's part, then the rest in C
+        bias_parts = h2.new_empty(num_graphs, width)
+        owners = th.empty(len(rows), dtype=th.long)
+        crow, col, values = adjacency.crow_indices(), adjacency.col_indices(), adjacency.values()
+        _LIBRARY.satgraph_readouts_backward_places(
+            *map(_address, (grad_z2, h2, alpha, mean_weights, segments.ptr)),
+            *map(_address, (crow, col, values, rows)),
+            len(rows),
+            *map(_address, (grad_pooled, grad_rows, grad_mean, bias_parts, owners)),
+            num_graphs,
+            width,
+            th.get_num_threads(),
+        )
+        grad_z1 = None
+        if ctx.needs_input_grad[0]:
+            grad_z1 = _spread(adjacency, grad_z2 @ weight2, z1)
         return (
-            grad_h,
+            grad_z1,
+            grad_z2.t() @ spread,
+            bias_parts.sum(0),
             grad_query,
-            grad_activated.t() @ h,
+            grad_activated.t() @ h2,
             grad_att.sum(0),
             None,
             None,

@@ -44,6 +44,7 @@ from torch_geometric.nn import GATv2Conv, GCNConv, HeteroConv
 from torch_geometric.utils import softmax
 
 from sb3_satgraph.envs.observation import IS_ABSTRACT, NUM_NODE_FEATURES
+from sb3_satgraph.policies import native
 from sb3_satgraph.policies.decode import (
     ABSTRACT,
     NEIGHBOR,
@@ -52,10 +53,10 @@ from sb3_satgraph.policies.decode import (
     PLACE_TO_ABSTRACT,
     PLACE_TO_PLACE,
 )
-from sb3_satgraph.policies import native
 from sb3_satgraph.policies.pooling import (
     PlaceSegments,
     apply_linear,
+    gcn_tail_readouts,
     place_attention_pool,
     place_readouts,
 )
@@ -290,8 +291,12 @@ class HeteroGraphEncoder(nn.Module):
         # place-sized gradient.
         neighbor_rows = _gather_rows(place, neighbors)
         no_key = ~neighbor_mask.unsqueeze(-1)
+        last = self.layers[-1]
+        gat, gcn = last.convs[PLACE_TO_ABSTRACT], last.convs[PLACE_TO_PLACE]
+        segments = place_segments(data)
+        tail = False  # layer 2's GCN and layer 3's readouts by the native kernels
         for layer in self.layers[:-1]:
-            gcn = layer.convs[PLACE_TO_PLACE]
+            gcn_layer = layer.convs[PLACE_TO_PLACE]
             first = layer is self.layers[0]
             if first:
                 # Layer 1's aggregation reads only the observation: [A x, 1], given or
@@ -299,29 +304,39 @@ class HeteroGraphEncoder(nn.Module):
                 spread = (
                     place_spread if place_spread is not None else spread_with_ones(adjacency, place)
                 )
-                weight = _weight_with_bias(gcn)
-            else:
+                weight = _weight_with_bias(gcn_layer)
+            elif not tail:
                 spread = _gcn_spread(adjacency, place)
             if NEIGHBOR_TO_ABSTRACT in layer.convs:
-                gat = layer.convs[NEIGHBOR_TO_ABSTRACT]
-                attended = _neighbour_attention(gat, neighbor_rows, no_key, abstract)
+                attention = layer.convs[NEIGHBOR_TO_ABSTRACT]
+                attended = _neighbour_attention(attention, neighbor_rows, no_key, abstract)
                 abstract = th.relu(attended)
             if first:
                 neighbor_rows = th.relu(F.linear(_gather_rows(spread, neighbors), weight))
-                place = _narrow_linear(spread, weight).relu_()
+                place = _narrow_linear(spread, weight)  # layer 1's pre-activation
+                tail = (
+                    gat.heads == 1
+                    and place.requires_grad
+                    and native.usable(place, gat.lin_l.weight, adjacency)
+                )
+                if not tail:
+                    place = place.relu_()
+            elif tail:
+                layer2_gcn = gcn_layer
             else:  # in place: addmm keeps no output
-                place = F.linear(spread, gcn.lin.weight, gcn.bias).relu_()
+                place = F.linear(spread, gcn_layer.lin.weight, gcn_layer.bias).relu_()
         # Layer 3: the abstract node attends to every place; of the GCN only the
         # neighbours' rows and the mean are read, computed from `place` directly.
-        last = self.layers[-1]
-        gat, gcn = last.convs[PLACE_TO_ABSTRACT], last.convs[PLACE_TO_PLACE]
-        segments = place_segments(data)
-        if gat.heads == 1 and (
+        rows = neighbors.reshape(-1)
+        if tail:
+            messages, rows, mean = gcn_tail_readouts(
+                layer2_gcn, gat, place, abstract, adjacency, rows, segments
+            )
+            abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
+        elif gat.heads == 1 and (
             place.requires_grad or native.usable(place, gat.lin_l.weight, adjacency)
         ):
-            messages, rows, mean = place_readouts(
-                gat, place, abstract, adjacency, neighbors.reshape(-1), segments
-            )
+            messages, rows, mean = place_readouts(gat, place, abstract, adjacency, rows, segments)
             abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
         else:
             # Acting without the native kernels (one sparse product is fewer small
@@ -332,7 +347,7 @@ class HeteroGraphEncoder(nn.Module):
             else:
                 abstract = _global_attention(gat, place, batch, abstract)
             spread = _gcn_spread(adjacency, place)
-            rows, mean = spread.index_select(0, neighbors.reshape(-1)), segments.mean(spread)
+            rows, mean = spread.index_select(0, rows), segments.mean(spread)
         neighbor_rows = _gcn_linear(gcn, rows).view(*neighbors.shape, -1)
         pooled = _gcn_linear(gcn, mean)
         return neighbor_rows, pooled, abstract

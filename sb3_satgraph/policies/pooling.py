@@ -43,7 +43,7 @@ import torch as th
 import torch.nn.functional as F
 
 from sb3_satgraph.policies import native
-from sb3_satgraph.policies.native import NativePlaceReadouts
+from sb3_satgraph.policies.native import NativeGCNTail
 from sb3_satgraph.policies.sparse import csr_matmul, csr_tensor
 
 
@@ -274,8 +274,8 @@ def place_readouts(
     rows: th.Tensor,
     segments: PlaceSegments,
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-    """Layer 3's readouts (:class:`PlaceReadouts`, or :class:`NativePlaceReadouts` where
-    :func:`~sb3_satgraph.policies.native.usable`).
+    """Layer 3's readouts (:class:`PlaceReadouts`; without gradients, the native forward
+    where :func:`~sb3_satgraph.policies.native.usable`).
 
     Returns the messages ``(B, D)`` of a one-head bipartite ``GATv2Conv`` from every place
     to its sample's abstract node (before the residual and the bias), ``(A h)`` at ``rows``
@@ -297,12 +297,33 @@ def place_readouts(
         The places' samples.
     """
     inputs = (places, *_score_inputs(gat, query), segments, gat.negative_slope, adjacency, rows)
-    if not native.usable(places, gat.lin_l.weight, adjacency):
+    gradients = th.is_grad_enabled() and any(t.requires_grad for t in inputs[:4])
+    if gradients or not native.usable(places, gat.lin_l.weight, adjacency):
         pooled, row_values, mean = PlaceReadouts.apply(*inputs)
-    elif th.is_grad_enabled() and any(t.requires_grad for t in inputs[:4]):
-        pooled, row_values, mean = NativePlaceReadouts.apply(*inputs)
-    else:  # acting: no autograd function, whose call alone costs tens of microseconds
+    else:  # acting: the native forward, not even an autograd function (tens of us a call)
         pooled, row_values, mean = native.readouts_forward(*inputs)[:3]
+    return _messages(gat, pooled, segments), row_values, mean
+
+
+def gcn_tail_readouts(
+    gcn,
+    gat,
+    z1: th.Tensor,
+    query: th.Tensor,
+    adjacency: th.Tensor,
+    rows: th.Tensor,
+    segments: PlaceSegments,
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """:func:`place_readouts` of ``h2 = relu(gcn(relu(z1)))``, from layer 1's pre-activation
+    ``z1``, by :class:`~sb3_satgraph.policies.native.NativeGCNTail` (check
+    :func:`~sb3_satgraph.policies.native.usable` first). ``gcn`` is layer 2's
+    ``GCNConv``, ``gat`` layer 3's one-head ``GATv2Conv``; ``query`` the abstract embeddings
+    after layer 2."""
+    weight = gcn.lin.weight
+    bias = gcn.bias if gcn.bias is not None else weight.new_zeros(len(weight))
+    pooled, row_values, mean = NativeGCNTail.apply(
+        z1, weight, bias, *_score_inputs(gat, query), segments, gat.negative_slope, adjacency, rows
+    )
     return _messages(gat, pooled, segments), row_values, mean
 
 
