@@ -50,4 +50,4 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check sb3_satgraph tests benchmarks scripts
 
 clean:
-	rm -rf $(VENV) build *.egg-info demo_output
+	rm -rf $(VENV) build *.egg-info demo_output sb3_satgraph/policies/_native*.so

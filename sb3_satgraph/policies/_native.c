@@ -36,6 +36,9 @@ static inline __m256 leaky(__m256 v, __m256 slope)
     return _mm256_blendv_ps(_mm256_mul_ps(v, slope), v, positive);
 }
 
+/* Bumped whenever a function's arguments change: native.py refuses a stale build. */
+int satgraph_native_version(void) { return 2; }
+
 int satgraph_native_cpu_ok(void)
 {
     __builtin_cpu_init();

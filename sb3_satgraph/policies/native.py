@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
+import warnings
 from collections.abc import Iterator
 
 import torch as th
@@ -34,6 +35,8 @@ import torch as th
 __all__ = ["NativeGCNTail", "available", "disabled", "readouts_forward", "usable"]
 
 _POINTER, _INT64, _FLOAT, _INT = ctypes.c_void_p, ctypes.c_int64, ctypes.c_float, ctypes.c_int
+#: ``satgraph_native_version()`` of the C file these bindings were written for.
+_VERSION = 2
 
 
 def _load() -> ctypes.CDLL | None:
@@ -43,6 +46,16 @@ def _load() -> ctypes.CDLL | None:
         return None
     # torch is imported (above), so the library's libgomp.so.1 resolves to torch's own.
     library = ctypes.CDLL(_native.__file__)
+    version = getattr(library, "satgraph_native_version", lambda: 1)()
+    if version != _VERSION:
+        warnings.warn(
+            f"{_native.__file__} is a stale build of _native.c (version {version}, "
+            f"expected {_VERSION}); the PyTorch path runs. Rebuild it: pip install -e . "
+            "(or make install)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return None
     if not library.satgraph_native_cpu_ok():
         return None
     library.satgraph_readouts_forward.argtypes = (
