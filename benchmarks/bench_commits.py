@@ -2,7 +2,8 @@
 
 Run: ``python benchmarks/bench_commits.py eac4b7c [--pairs 3] [--observation thesis]``.
 
-The commit is checked out into a temporary git worktree. Each pair then runs
+The commit is checked out into a temporary git worktree (its native kernels, where it has
+them, built there). Each pair then runs
 ``bench_policy.py --ppo-only hetero`` twice, one run right after the other: once on
 this tree and once with the worktree's ``sb3_satgraph`` first on ``PYTHONPATH`` (every
 other pair in the other order). Both
@@ -77,6 +78,14 @@ def main() -> None:
             capture_output=True,
         )
         try:
+            if (worktree / "sb3_satgraph" / "policies" / "_native.c").exists():
+                # That commit's native kernels, built in its worktree as pip builds them.
+                subprocess.run(
+                    [sys.executable, "setup.py", "-q", "build_ext", "--inplace"],
+                    cwd=worktree,
+                    check=True,
+                    capture_output=True,
+                )
             before = {**base, "PYTHONPATH": str(worktree)}
             ratios, sgd_ratios, rollout_ratios = [], [], []
             obs = args.observation

@@ -85,7 +85,7 @@ def _native(inputs, segments, adjacency, rows):
 @needs_native
 @pytest.mark.parametrize(
     "counts, width, depth",
-    [([30, 1, 17, 44], 64, 64), ([5, 3, 9], 16, 8), ([1], 8, 24), ([200, 150], 64, 32)],
+    [([30, 1, 17, 44], 64, 64), ([5, 3, 9], 16, 32), ([1], 32, 16), ([200, 150], 64, 32)],
 )
 def test_native_matches_the_pytorch_path_and_autograd(counts, width, depth):
     batch, inputs, segments, adjacency, rows = _problem(counts, width, depth)
@@ -105,12 +105,12 @@ def test_native_matches_the_pytorch_path_and_autograd(counts, width, depth):
 
 @needs_native
 def test_a_sample_without_places_gets_zeros_and_finite_gradients():
-    batch, inputs, segments, adjacency, rows = _problem([3, 0, 2], 8, 8)
+    batch, inputs, segments, adjacency, rows = _problem([3, 0, 2], 16, 16)
     got = _outputs_and_grads(_native(inputs, segments, adjacency, rows), inputs)
     pooled, row_values, mean, *grads = got
-    assert th.equal(pooled[1], th.zeros(8)) and th.equal(mean[1], th.zeros(8))
+    assert th.equal(pooled[1], th.zeros(16)) and th.equal(mean[1], th.zeros(16))
     assert all(bool(th.isfinite(g).all()) for g in grads)
-    assert th.equal(grads[3][1], th.zeros(8))  # no place attended: no query gradient
+    assert th.equal(grads[3][1], th.zeros(16))  # no place attended: no query gradient
 
 
 @needs_native
@@ -124,18 +124,19 @@ def test_same_bits_on_one_thread_and_two():
         one = _outputs_and_grads(_native(inputs, segments, adjacency, rows), inputs)
     finally:
         th.set_num_threads(threads)
-    # The kernels' own results: the outputs, the query's and att's gradients (the others
-    # pass through BLAS products, whose sums may be split by thread).
-    for index in (0, 1, 2, 6, 8):
+    # The kernels' own results: the outputs, z1's, the query's and att's gradients (the
+    # weights' gradients are BLAS products, whose sums may be split by thread).
+    for index in (0, 1, 2, 3, 6, 8):
         assert th.equal(one[index], two[index])
 
 
 def test_what_the_kernels_do_not_take_goes_to_pytorch():
-    _, inputs, _, adjacency, _ = _problem([4, 3], 16, 8)
+    _, inputs, _, adjacency, _ = _problem([4, 3], 32, 16)
     h, weight = inputs[0], inputs[4]
+    assert native.usable(h, weight, adjacency) == native.available()
     assert not native.usable(h.double(), weight.double(), adjacency)
-    assert not native.usable(h[:, :12], weight[:, :12], adjacency)  # width not a multiple of 8
-    assert not native.usable(h, weight[:6], adjacency)  # depth not a multiple of 8
+    assert not native.usable(h[:, :24], weight[:, :24], adjacency)  # width not a multiple of 16
+    assert not native.usable(h, weight[:8], adjacency)  # depth not a multiple of 16
     with native.disabled():
         assert not native.available()
         assert not native.usable(h, weight, adjacency)

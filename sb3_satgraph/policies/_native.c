@@ -37,7 +37,7 @@ static inline __m256 leaky(__m256 v, __m256 slope)
 }
 
 /* Bumped whenever a function's arguments change: native.py refuses a stale build. */
-int satgraph_native_version(void) { return 2; }
+int satgraph_native_version(void) { return 3; }
 
 int satgraph_native_cpu_ok(void)
 {
@@ -268,6 +268,66 @@ void satgraph_spread(const int64_t *restrict crow, const int64_t *restrict col,
             }
         }
     }
+}
+
+/* Matrix products out (N, M) = X (N, K) @ Wt (K, M) [+ bias] [relu], for the tall, narrow
+ * products of the place embeddings (M = 64). MKL runs these at ~60 % of the rate of this
+ * 6 x 16 register block on an AMD EPYC (docs/design.md, "Native kernels"). Each output is
+ * one FMA chain over k in order, so its bits do not depend on the thread count. */
+static inline __m256 epilogue(__m256 v, const float *bias, int relu)
+{
+    if (bias) v = _mm256_add_ps(v, _mm256_loadu_ps(bias));
+    return relu ? _mm256_max_ps(_mm256_setzero_ps(), v) : v;
+}
+
+#define ROW_FMA(r)                                                            \
+    {                                                                         \
+        const __m256 s = _mm256_broadcast_ss(X + (r) * K + k);                \
+        a##r##0 = _mm256_fmadd_ps(s, w0, a##r##0);                            \
+        a##r##1 = _mm256_fmadd_ps(s, w1, a##r##1);                            \
+    }
+#define ROW_STORE(r)                                                          \
+    _mm256_storeu_ps(out + (r) * M + c, epilogue(a##r##0, b0, relu));         \
+    _mm256_storeu_ps(out + (r) * M + c + 8, epilogue(a##r##1, b1, relu));
+
+static inline void matmul_block6(const float *restrict X, const float *restrict Wt,
+                                 const float *restrict bias, float *restrict out, int64_t K,
+                                 int64_t M, int64_t c, int relu)
+{
+    __m256 a00 = _mm256_setzero_ps(), a01 = a00, a10 = a00, a11 = a00, a20 = a00, a21 = a00;
+    __m256 a30 = a00, a31 = a00, a40 = a00, a41 = a00, a50 = a00, a51 = a00;
+    for (int64_t k = 0; k < K; ++k) {
+        const __m256 w0 = _mm256_loadu_ps(Wt + k * M + c), w1 = _mm256_loadu_ps(Wt + k * M + c + 8);
+        ROW_FMA(0) ROW_FMA(1) ROW_FMA(2) ROW_FMA(3) ROW_FMA(4) ROW_FMA(5)
+    }
+    const float *b0 = bias ? bias + c : NULL, *b1 = bias ? bias + c + 8 : NULL;
+    ROW_STORE(0) ROW_STORE(1) ROW_STORE(2) ROW_STORE(3) ROW_STORE(4) ROW_STORE(5)
+}
+
+static inline void matmul_block1(const float *restrict X, const float *restrict Wt,
+                                 const float *restrict bias, float *restrict out, int64_t K,
+                                 int64_t M, int64_t c, int relu)
+{
+    __m256 a00 = _mm256_setzero_ps(), a01 = a00;
+    for (int64_t k = 0; k < K; ++k) {
+        const __m256 w0 = _mm256_loadu_ps(Wt + k * M + c), w1 = _mm256_loadu_ps(Wt + k * M + c + 8);
+        ROW_FMA(0)
+    }
+    const float *b0 = bias ? bias + c : NULL, *b1 = bias ? bias + c + 8 : NULL;
+    ROW_STORE(0)
+}
+
+void satgraph_matmul(const float *restrict X, const float *restrict Wt, const float *restrict bias,
+                     float *restrict out, int64_t N, int64_t K, int64_t M, int relu, int threads)
+{
+    const int64_t blocks = N / 6;
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t b = 0; b < blocks; ++b)
+        for (int64_t c = 0; c < M; c += 16)
+            matmul_block6(X + 6 * b * K, Wt, bias, out + 6 * b * M, K, M, c, relu);
+    for (int64_t r = 6 * blocks; r < N; ++r)
+        for (int64_t c = 0; c < M; c += 16)
+            matmul_block1(X + r * K, Wt, bias, out + r * M, K, M, c, relu);
 }
 
 static struct PyModuleDef native_module = {
