@@ -1,12 +1,15 @@
-"""The optional native kernels of layer 3's readouts (``_native.c``), through ctypes.
+"""The optional native kernels (``_native.c``), through ctypes.
 
-:class:`~sb3_satgraph.policies.pooling.PlaceReadouts` computes layer 3's attention into the
-abstract node and its GCN readout in PyTorch as ~25 operators, each a pass over a
-place-sized tensor. :class:`NativePlaceReadouts` computes the same function with one fused
-pass per sample for the forward and one for the backward, while a sample's places are in
-cache; the keys' transform and the two matrix products of the backward stay in PyTorch's
-BLAS. On a minibatch of 128 this made a PPO update x1.14-1.17 faster (``docs/design.md``,
-"Native readouts").
+Training: :class:`NativeGCNTail` computes layer 2's GCN and layer 3's readouts (what
+:class:`~sb3_satgraph.policies.pooling.PlaceReadouts` computes of layer 2's output) from
+layer 1's pre-activation. In PyTorch that is ~35 operators, most of them passes over
+place-sized tensors that no longer sit in cache. The kernels make one pass per sample for
+the readouts' forward and two for their backward, while a sample's places are in cache; they
+apply the ReLU masks and sum layer 2's bias gradient inside passes they make anyway; and
+they run the tall, narrow matrix products (``(N, 64) @ (64, 64)``) with a register-blocked
+kernel. Only the weight gradients stay in PyTorch's BLAS. Acting uses the readouts' forward
+(:func:`readouts_forward`). What this gained, and what was tried: ``docs/design.md``,
+"Native kernels", and ``docs/throughput.md``, "Session 10".
 
 The kernels are used when all of these hold, and the PyTorch path runs otherwise:
 
@@ -15,9 +18,9 @@ The kernels are used when all of these hold, and the PyTorch path runs otherwise
 * ``SATGRAPH_NATIVE`` is not ``0`` (read at import; :func:`disabled` switches it off for a
   block, e.g. to compare the two paths);
 * the tensors are float32 on the CPU and the widths are multiples of 16 (hidden_dim 64
-  qualifies), the adjacency's indices int64.
+  qualifies), the adjacency's indices int64, and the attention has one head.
 
-The results do not depend on the thread count (each sample is summed in a fixed order).
+The kernels' results do not depend on the thread count (each sum runs in a fixed order).
 They differ from the PyTorch path by float32 rounding only: ``tests/test_native.py``
 compares both, forward and backward.
 """
