@@ -168,3 +168,19 @@ def test_the_network_gives_the_same_logits_values_and_gradients_either_way():
         if index >= 3:  # a gradient that cancels to rounding noise is held to the largest
             scale = max(scale, 1e-3 * largest_grad)
         assert float((ours - theirs).abs().max()) <= 1e-4 * scale
+
+
+def test_a_stale_build_is_refused_with_a_warning():
+    class Stale:  # a library built from an older _native.c: no version function
+        def satgraph_native_cpu_ok(self):
+            raise AssertionError("a stale build must not be used at all")
+
+    with pytest.warns(RuntimeWarning, match="stale build.*pip install -e"):
+        assert native._checked(Stale(), "old.so") is None
+
+    class Older:
+        def satgraph_native_version(self):
+            return native._VERSION - 1
+
+    with pytest.warns(RuntimeWarning, match="stale build"):
+        assert native._checked(Older(), "old.so") is None

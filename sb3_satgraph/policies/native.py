@@ -48,38 +48,29 @@ def _load() -> ctypes.CDLL | None:
     except ImportError:  # not built: no compiler, another CPU architecture, ...
         return None
     # torch is imported (above), so the library's libgomp.so.1 resolves to torch's own.
-    library = ctypes.CDLL(_native.__file__)
+    return _checked(ctypes.CDLL(_native.__file__), _native.__file__)
+
+
+def _checked(library, path: str):
+    """``library`` with its functions' argument types set, or None (with a warning) for a
+    stale build, or None for a CPU without AVX2 and FMA."""
     version = getattr(library, "satgraph_native_version", lambda: 1)()
     if version != _VERSION:
         warnings.warn(
-            f"{_native.__file__} is a stale build of _native.c (version {version}, "
-            f"expected {_VERSION}); the PyTorch path runs. Rebuild it: pip install -e . "
-            "(or make install)",
+            f"{path} is a stale build of _native.c (version {version}, expected "
+            f"{_VERSION}); the PyTorch path runs. Rebuild it: pip install -e . (or make "
+            "install)",
             RuntimeWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
         return None
     if not library.satgraph_native_cpu_ok():
         return None
+    scalars = [_INT64, _INT64, _INT64, _FLOAT, _INT]  # B, D, C, the slope, threads
     library.satgraph_readouts_forward.argtypes = (
-        [_POINTER] * 9
-        + [_INT64]
-        + [_POINTER] * 5
-        + [
-            _INT64,
-            _INT64,
-            _INT64,
-            _FLOAT,
-            _INT,
-        ]
+        [_POINTER] * 9 + [_INT64] + [_POINTER] * 5 + scalars
     )
-    library.satgraph_readouts_backward_scores.argtypes = [_POINTER] * 10 + [
-        _INT64,
-        _INT64,
-        _INT64,
-        _FLOAT,
-        _INT,
-    ]
+    library.satgraph_readouts_backward_scores.argtypes = [_POINTER] * 10 + scalars
     library.satgraph_readouts_backward_places.argtypes = (
         [_POINTER] * 9 + [_INT64] + [_POINTER] * 5 + [_INT64, _INT64, _INT]
     )
