@@ -27,7 +27,10 @@ Each encoder has two paths that compute the same function from the same paramete
     tensors, transforming only the neighbours, instead of a scatter softmax;
   - layer 3's attention from every place (one head) and that GCN readout are one
     autograd function with a hand-written backward, and sums over a sample's places are
-    CSR products (:mod:`~sb3_satgraph.policies.pooling`).
+    CSR products (:mod:`~sb3_satgraph.policies.pooling`);
+  - where the native kernels are built (:mod:`~sb3_satgraph.policies.native`), training
+    runs layer 2's GCN and layer 3's readouts in C from layer 1's pre-activation
+    (``NativeGCNTail``), and acting runs layer 3's readouts in C.
 
 ``tests/test_fast_path.py`` checks that both paths agree to 1e-5 on shipped models.
 """
