@@ -184,3 +184,31 @@ def test_a_stale_build_is_refused_with_a_warning():
 
     with pytest.warns(RuntimeWarning, match="stale build"):
         assert native._checked(Older(), "old.so") is None
+
+
+@needs_native
+def test_minibatch_assembly_gives_the_pytorch_paths_tensors():
+    from sb3_satgraph.policies import SATGraphNetwork
+    from sb3_satgraph.policies.decode import DecodedRollout
+    from tests.test_rollout_decode import _assert_same_graph
+    from tests.test_rollout_decode import _observations as rollout_observations
+
+    obs = rollout_observations(observation_channels=["belief_mass", "view_gain", "reach_gain"])
+    rollout = DecodedRollout(obs, chunk=7)
+    network = SATGraphNetwork(in_dim=obs["x"].shape[-1], abstract_input="pooled")
+    terms = rollout.terms("key", network.observation_terms)
+    for indices in (th.tensor([5, 5, 0, 39]), th.randperm(40)[:16], th.arange(40)):
+        got = rollout.batch(indices, edges=False, terms=terms)
+        with native.disabled():
+            want = rollout.batch(indices, edges=False, terms=terms)
+        _assert_same_graph(got, want, edges=False)
+        assert (
+            got.observation_terms.keys()
+            == want.observation_terms.keys()
+            == {
+                "place_spread",
+                "abstract_input",
+            }
+        )
+        for name, value in want.observation_terms.items():
+            assert th.equal(got.observation_terms[name], value), name

@@ -37,7 +37,7 @@ static inline __m256 leaky(__m256 v, __m256 slope)
 }
 
 /* Bumped whenever a function's arguments change: native.py refuses a stale build. */
-int satgraph_native_version(void) { return 3; }
+int satgraph_native_version(void) { return 4; }
 
 int satgraph_native_cpu_ok(void)
 {
@@ -328,6 +328,57 @@ void satgraph_matmul(const float *restrict X, const float *restrict Wt, const fl
     for (int64_t r = 6 * blocks; r < N; ++r)
         for (int64_t c = 0; c < M; c += 16)
             matmul_block1(X + r * K, Wt, bias, out + r * M, K, M, c, relu);
+}
+
+/* A minibatch's graph from a decoded rollout (decode.py, DecodedRollout.batch): each
+ * sample's rows, its graph's CSR rows shifted into the minibatch's numbering, and its
+ * neighbours. In: indices (B), per rollout sample its place count, first row and graph,
+ * per graph its first place, the graphs' CSR (crow, cols, values), neighbours (S, 4) and
+ * has_neighbor (S, 4); tables: T triples (source, destination, row bytes) of per-place
+ * rows to gather. Out: place_batch (N), crow (N + 1), cols and values (nnz), neighbor
+ * index (B, 4), 0 where there is no neighbour. The caller sizes N and nnz. */
+void satgraph_assemble(const int64_t *restrict indices, int64_t B, const int64_t *restrict counts,
+                       const int64_t *restrict place_ptr, const int64_t *restrict graph_of,
+                       const int64_t *restrict graph_place_ptr, const int64_t *restrict crow,
+                       const int64_t *restrict cols, const float *restrict values,
+                       const int64_t *restrict neighbors, const uint8_t *restrict has_neighbor,
+                       const int64_t *restrict tables, int64_t num_tables,
+                       int64_t *restrict place_offsets, int64_t *restrict entry_offsets,
+                       int64_t *restrict out_batch, int64_t *restrict out_crow,
+                       int64_t *restrict out_cols, float *restrict out_values,
+                       int64_t *restrict out_neighbors, int threads)
+{
+    int64_t places = 0, entries = 0;
+    for (int64_t b = 0; b < B; ++b) {
+        const int64_t s = indices[b], start = graph_place_ptr[graph_of[s]];
+        place_offsets[b] = places;
+        entry_offsets[b] = entries;
+        places += counts[s];
+        entries += crow[start + counts[s]] - crow[start];
+    }
+    out_crow[places] = entries;
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t b = 0; b < B; ++b) {
+        const int64_t s = indices[b], n = counts[s], start = graph_place_ptr[graph_of[s]];
+        const int64_t first = place_offsets[b], shift = start - first;
+        const int64_t entry0 = crow[start], num_entries = crow[start + n] - entry0;
+        for (int64_t i = 0; i < n; ++i) {
+            out_batch[first + i] = b;
+            out_crow[first + i] = entry_offsets[b] + crow[start + i] - entry0;
+        }
+        for (int64_t e = 0; e < num_entries; ++e) {
+            out_cols[entry_offsets[b] + e] = cols[entry0 + e] - shift;
+            out_values[entry_offsets[b] + e] = values[entry0 + e];
+        }
+        for (int64_t t = 0; t < num_tables; ++t) {
+            const char *source = (const char *)(intptr_t)tables[3 * t];
+            char *destination = (char *)(intptr_t)tables[3 * t + 1];
+            const int64_t row_bytes = tables[3 * t + 2];
+            memcpy(destination + first * row_bytes, source + place_ptr[s] * row_bytes, n * row_bytes);
+        }
+        for (int k = 0; k < 4; ++k)
+            out_neighbors[4 * b + k] = has_neighbor[4 * s + k] ? neighbors[4 * s + k] - shift : 0;
+    }
 }
 
 static struct PyModuleDef native_module = {

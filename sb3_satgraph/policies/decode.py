@@ -15,6 +15,7 @@ import torch as th
 from torch_geometric.data import HeteroData
 
 from sb3_satgraph.envs.observation import IS_ABSTRACT
+from sb3_satgraph.policies import native
 from sb3_satgraph.policies.pooling import PlaceSegments
 from sb3_satgraph.policies.sparse import csr_tensor, gcn_adjacency
 
@@ -308,6 +309,10 @@ class DecodedRollout:
         # Per sample: its rows, gathered through its graph's slots.
         self.counts = self.graph_counts.index_select(0, self.graph_of)
         self.place_ptr = th.cumsum(self.counts, 0) - self.counts
+        sample_starts = self.graph_place_ptr.index_select(0, self.graph_of)
+        self.sample_entries = self.crow.index_select(
+            0, sample_starts + self.counts
+        ) - self.crow.index_select(0, sample_starts)  # adjacency entries per sample
         sample_of_place = th.repeat_interleave(
             th.arange(num_samples), self.counts, output_size=int(self.counts.sum())
         )
@@ -376,6 +381,8 @@ class DecodedRollout:
             )
         batch_size = len(indices)
         counts = self.counts.index_select(0, indices)
+        if not edges and native.available() and self.values.dtype == th.float32:
+            return self._native_batch(indices, counts, terms)
         places = _ranges(self.place_ptr.index_select(0, indices), counts)  # rows of place_x
         graphs = self.graph_of.index_select(0, indices)
         starts = self.graph_place_ptr.index_select(0, graphs)  # in the graphs' numbering
@@ -418,6 +425,35 @@ class DecodedRollout:
             per_place, per_sample = terms
             data.observation_terms = {
                 **{name: value.index_select(0, places) for name, value in per_place.items()},
+                **{name: value.index_select(0, indices) for name, value in per_sample.items()},
+            }
+        return data
+
+    def _native_batch(
+        self, indices: th.Tensor, counts: th.Tensor, terms: TermDicts | None
+    ) -> HeteroData:
+        """:meth:`batch` without edges, its index work done by the native kernels
+        (:func:`~sb3_satgraph.policies.native.assemble`): the same tensors, one call."""
+        per_place, per_sample = terms if terms is not None else ({}, {})
+        tables = [self.place_x, *per_place.values()]
+        place_batch, crow, cols, values, neighbor_index, rows = native.assemble(
+            self, indices, counts, tables
+        )
+        num_places = len(place_batch)
+        data = _assemble(
+            place_x=rows[0],
+            abstract_x=self.abstract_x.index_select(0, indices),
+            place_batch=place_batch,
+            place_edges=None,
+            adjacency=csr_tensor(crow, cols, values, (num_places, num_places)),
+            neighbor_index=neighbor_index,
+            has_neighbor=self.has_neighbor.index_select(0, indices),
+            action_mask=self.action_mask.index_select(0, indices),
+            segments=PlaceSegments(place_batch, len(indices), counts=counts),
+        )
+        if terms is not None:
+            data.observation_terms = {
+                **dict(zip(per_place, rows[1:], strict=True)),
                 **{name: value.index_select(0, indices) for name, value in per_sample.items()},
             }
         return data

@@ -35,11 +35,11 @@ from collections.abc import Iterator
 
 import torch as th
 
-__all__ = ["NativeGCNTail", "available", "disabled", "readouts_forward", "usable"]
+__all__ = ["NativeGCNTail", "assemble", "available", "disabled", "readouts_forward", "usable"]
 
 _POINTER, _INT64, _FLOAT, _INT = ctypes.c_void_p, ctypes.c_int64, ctypes.c_float, ctypes.c_int
 #: ``satgraph_native_version()`` of the C file these bindings were written for.
-_VERSION = 3
+_VERSION = 4
 
 
 def _load() -> ctypes.CDLL | None:
@@ -76,6 +76,9 @@ def _checked(library, path: str):
     )
     library.satgraph_spread.argtypes = [_POINTER] * 6 + [_INT64, _INT64, _INT, _INT]
     library.satgraph_matmul.argtypes = [_POINTER] * 4 + [_INT64, _INT64, _INT64, _INT, _INT]
+    library.satgraph_assemble.argtypes = (
+        [_POINTER, _INT64] + [_POINTER] * 10 + [_INT64] + [_POINTER] * 7 + [_INT]
+    )
     return library
 
 
@@ -138,6 +141,42 @@ def _matmul(
         th.get_num_threads(),
     )
     return out
+
+
+def assemble(rollout, indices: th.Tensor, counts: th.Tensor, tables: list[th.Tensor]):
+    """The index work of :meth:`~sb3_satgraph.policies.decode.DecodedRollout.batch` in
+    one call: ``place_batch``, the CSR ``crow, cols, values`` in the minibatch's numbering,
+    the neighbours' places (0 where none) and, for each of ``tables`` (per-place rows of
+    the rollout), the minibatch's rows. ``counts`` are the samples' place counts."""
+    indices = indices.contiguous()
+    num_places = int(counts.sum())
+    num_entries = int(rollout.sample_entries.index_select(0, indices).sum())
+    batch_size = len(indices)
+    place_batch = th.empty(num_places, dtype=th.long)
+    crow = th.empty(num_places + 1, dtype=th.long)
+    cols = th.empty(num_entries, dtype=th.long)
+    values = th.empty(num_entries, dtype=rollout.values.dtype)
+    neighbors = th.empty(batch_size, 4, dtype=th.long)
+    offsets = th.empty(2, batch_size, dtype=th.long)
+    rows = [table.new_empty(num_places, *table.shape[1:]) for table in tables]
+    triples = th.tensor(
+        [
+            [_address(table), _address(out), table[0].numel() * table.element_size()]
+            for table, out in zip(tables, rows, strict=True)
+        ],
+        dtype=th.long,
+    ).reshape(-1)
+    _LIBRARY.satgraph_assemble(
+        _address(indices),
+        batch_size,
+        *map(_address, (rollout.counts, rollout.place_ptr, rollout.graph_of)),
+        *map(_address, (rollout.graph_place_ptr, rollout.crow, rollout.cols, rollout.values)),
+        *map(_address, (rollout.neighbors, rollout.has_neighbor, triples)),
+        len(tables),
+        *map(_address, (offsets[0], offsets[1], place_batch, crow, cols, values, neighbors)),
+        th.get_num_threads(),
+    )
+    return place_batch, crow, cols, values, neighbors, rows
 
 
 def readouts_forward(h, query_rows, weight, att, segments, slope, adjacency, rows):
