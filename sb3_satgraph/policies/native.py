@@ -8,7 +8,8 @@ the readouts' forward and two for their backward, while a sample's places are in
 apply the ReLU masks and sum layer 2's bias gradient inside passes they make anyway; and
 they run the tall, narrow matrix products (``(N, 64) @ (64, 64)``) with a register-blocked
 kernel. Only the weight gradients stay in PyTorch's BLAS. Acting uses the readouts' forward
-(:func:`readouts_forward`). What this gained, and what was tried: ``docs/design.md``,
+(:func:`readouts_forward`), and PPO's minibatches are assembled from the decoded rollout in
+one call (:func:`assemble`). What this gained, and what was tried: ``docs/design.md``,
 "Native kernels", and ``docs/throughput.md``, "Session 10".
 
 The kernels are used when all of these hold, and the PyTorch path runs otherwise:
