@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import math
 import os
 import warnings
 from collections.abc import Iterator
@@ -150,6 +151,7 @@ def assemble(rollout, indices: th.Tensor, counts: th.Tensor, tables: list[th.Ten
     the neighbours' places (0 where none) and, for each of ``tables`` (per-place rows of
     the rollout), the minibatch's rows. ``counts`` are the samples' place counts."""
     indices = indices.contiguous()
+    tables = [table.contiguous() for table in tables]  # rows copied as raw bytes
     num_places = int(counts.sum())
     num_entries = int(rollout.sample_entries.index_select(0, indices).sum())
     batch_size = len(indices)
@@ -162,7 +164,7 @@ def assemble(rollout, indices: th.Tensor, counts: th.Tensor, tables: list[th.Ten
     rows = [table.new_empty(num_places, *table.shape[1:]) for table in tables]
     triples = th.tensor(
         [
-            [_address(table), _address(out), table[0].numel() * table.element_size()]
+            [_address(table), _address(out), math.prod(table.shape[1:]) * table.element_size()]
             for table, out in zip(tables, rows, strict=True)
         ],
         dtype=th.long,
