@@ -4,6 +4,7 @@ from sb3_satgraph.baselines.base import Agent, RandomAgent
 from sb3_satgraph.baselines.greedy import GreedyAgent, viewpoint_gains
 from sb3_satgraph.baselines.lawnmower import LawnmowerAgent
 from sb3_satgraph.baselines.nbv import NBVAgent
+from sb3_satgraph.baselines.rollout import RolloutAgent, parse_options
 
 #: The baselines by the names the evaluation harness uses.
 BASELINES = {
@@ -14,7 +15,40 @@ BASELINES = {
     "nbv3": lambda: NBVAgent(hops=3, horizon=3),
     # The thesis's "search prioritized" NBV variant (section 5.6.2).
     "nbv3-search": lambda: NBVAgent(hops=3, horizon=3, search_weight=3.0, track_weight=0.5),
+    "rollout": RolloutAgent,
 }
+#: Baselines that take options in their name: ``rollout:samples=16:horizon=60``.
+CONFIGURABLE = {"rollout": RolloutAgent}
+
+
+def is_baseline(spec: str) -> bool:
+    """Whether ``spec`` names a baseline (with options, for a configurable one)."""
+    return spec in BASELINES or spec.partition(":")[0] in CONFIGURABLE
+
+
+def make_baseline(spec: str) -> Agent:
+    """The baseline named ``spec``: a name of :data:`BASELINES`, or a configurable one
+    with ``:key=value`` options (``rollout:samples=16:horizon=60``). Bad options are a
+    ``ValueError`` naming them."""
+    if spec in BASELINES:
+        return BASELINES[spec]()
+    name, _, text = spec.partition(":")
+    if name not in CONFIGURABLE:
+        raise ValueError(f"unknown baseline {spec!r}; known: {', '.join(BASELINES)}")
+    options = parse_options(text)
+    try:
+        agent = CONFIGURABLE[name](**options)
+    except TypeError:
+        import inspect
+
+        allowed = list(inspect.signature(CONFIGURABLE[name]).parameters)
+        raise ValueError(
+            f"agent {spec!r}: unknown option among {', '.join(options)}; "
+            f"{name} takes {', '.join(allowed)}"
+        ) from None
+    agent.name = spec
+    return agent
+
 
 __all__ = [
     "BASELINES",
@@ -23,5 +57,8 @@ __all__ = [
     "LawnmowerAgent",
     "NBVAgent",
     "RandomAgent",
+    "RolloutAgent",
+    "is_baseline",
+    "make_baseline",
     "viewpoint_gains",
 ]

@@ -8,6 +8,7 @@ import numpy as np
 
 from sb3_satgraph.baselines.base import Agent
 from sb3_satgraph.world import model
+from sb3_satgraph.world.futures import FutureBatch, FutureSimulator
 
 
 def viewpoint_gains(world, w_search: float = 1.0, w_track: float = 1.0) -> np.ndarray:
@@ -77,3 +78,60 @@ class GreedyAgent(Agent):
             self.search_weight,
             self.track_weight,
         )
+
+
+def greedy_moves(
+    batch: FutureBatch,
+    simulator: FutureSimulator,
+    tie_draws: np.ndarray,
+    search_weight: float = 1.0,
+    track_weight: float = 1.0,
+) -> np.ndarray:
+    """The greedy planner's move in every future of ``batch`` at once.
+
+    The same rule as :class:`GreedyAgent` for one robot (the goal maximising
+    ``gain / hops``, then a first move along a shortest path towards it) on arrays of
+    futures, for planners that play greedy forward in simulation. Ties between goals go
+    to the lowest node index; ties between first moves, and the random move when nothing
+    is left to gain, are broken by ``tie_draws``.
+
+    Parameters
+    ----------
+    batch : FutureBatch
+        B futures.
+    simulator : FutureSimulator
+        Their dynamics (the graph, the field of view, the options).
+    tie_draws : numpy.ndarray
+        ``(B, 4)`` uniforms in [0, 1).
+    search_weight, track_weight : float
+        Weights of the two gains, as :class:`GreedyAgent`'s.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(B,)`` int64 moves.
+    """
+    cfg, graph = simulator.config, simulator.graph
+    fov = simulator.fov_matrix
+    b, m, n = batch.beliefs.shape
+    gains = np.zeros((b, n))
+    if cfg.has_search and search_weight:
+        gains += search_weight * (fov @ batch.search_entropy.T).T
+    if cfg.has_track and track_weight and batch.known.any():
+        rows = np.flatnonzero(batch.known.reshape(-1))
+        beliefs = batch.beliefs.reshape(b * m, n)[rows]
+        after = model.expected_entropy_after_sensing(beliefs, fov, cfg.p_detect)  # (N, R)
+        track = np.zeros((n, b * m))
+        track[:, rows] = model.belief_entropy(beliefs)[None, :] - after
+        gains += track_weight * track.reshape(n, b, m).sum(axis=2).T
+    hops = graph.hop_distances[batch.robots]  # (B, N)
+    score = np.where(hops > 0, gains / np.maximum(hops, 1), -np.inf)
+    goal = score.argmax(axis=1)
+    neighbors = graph.neighbors[batch.robots]  # (B, 4)
+    valid = neighbors >= 0
+    to_goal = graph.hop_distances[np.maximum(neighbors, 0), goal[:, None]]
+    closer = valid & (to_goal == np.take_along_axis(hops, goal[:, None], axis=1) - 1)
+    stuck = score.max(axis=1) <= 0.0
+    closer[stuck] = valid[stuck]
+    # The highest draw among the allowed moves: a uniform choice among them.
+    return np.where(closer, tie_draws + 1.0, 0.0).argmax(axis=1)

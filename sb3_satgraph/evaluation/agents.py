@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_satgraph.baselines import BASELINES, Agent
+from sb3_satgraph.baselines import BASELINES, Agent, is_baseline, make_baseline
 from sb3_satgraph.envs.observation import NUM_NODE_FEATURES, OTHER_ROBOTS, feature_columns
 from sb3_satgraph.policies import GNN_TYPES
 
@@ -137,14 +137,15 @@ def is_learned(spec: str) -> bool:
 
 def check_agent(spec: str) -> int:
     """Validate an agent name; return how many members (training seeds) it has."""
-    if spec in BASELINES:
+    if is_baseline(spec):
+        make_baseline(spec)  # raises on bad options
         return 1
     if is_learned(spec):
         return len(learned_model_paths(spec))
     known = (
         sorted(BASELINES)
         + [f"{g}:<task>" for g in GNN_TYPES]
-        + ["<path>.zip", f"{INDEPENDENT}<learned agent>"]
+        + ["rollout:<key>=<value>:...", "<path>.zip", f"{INDEPENDENT}<learned agent>"]
     )
     raise ValueError(f"unknown agent {spec!r}; known: {', '.join(known)}")
 
@@ -155,8 +156,8 @@ def make_agent(spec: str, member: int = 0) -> Agent:
     Baselines plan a team in robot order (MODEL.md 11); ``independent:<learned agent>``
     runs a single-robot model on every robot (:class:`LearnedAgent`).
     """
-    if spec in BASELINES:
-        return BASELINES[spec]()
+    if is_baseline(spec):
+        return make_baseline(spec)
     check_agent(spec)
     from sb3_satgraph.pretrained import load_model
 

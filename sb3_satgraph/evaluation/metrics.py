@@ -66,8 +66,7 @@ def threshold_split(counts: np.ndarray) -> dict[str, int]:
 
 def target_entropy_sum(belief_entropies: np.ndarray, known: np.ndarray, num_free: int) -> float:
     """``sum_j H(B_j)``, an undiscovered target counting as uniform (``log2 N_free``)."""
-    unknown = len(known) - int(np.count_nonzero(known))
-    return float(np.sum(belief_entropies[known])) + unknown * math.log2(num_free)
+    return float(model.target_entropy(belief_entropies, known, num_free))
 
 
 def no_observation_entropy(

@@ -24,6 +24,39 @@ def belief_entropy(beliefs: np.ndarray) -> np.ndarray:
     return special.entr(beliefs).sum(axis=-1) / _LN2
 
 
+def target_entropy(
+    belief_entropies: np.ndarray,
+    known: np.ndarray,
+    num_free: int,
+    present: np.ndarray | None = None,
+) -> np.ndarray:
+    """``sum_j H(B_j)`` over targets, an undiscovered one counting as uniform over the free
+    nodes (``log2 N_free``): the per-step summand of J (MODEL.md 10).
+
+    Parameters
+    ----------
+    belief_entropies : numpy.ndarray
+        ``(..., M)`` entropy of each target's belief (any value for undiscovered ones).
+    known : numpy.ndarray
+        ``(..., M)`` bool, discovered targets.
+    num_free : int
+        N_free, the number of free nodes.
+    present : numpy.ndarray, optional
+        ``(..., M)`` bool, the slots that hold a target (all, by default): sampled futures
+        with different numbers of targets share one array.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(...)`` the sums.
+    """
+    uniform = math.log2(num_free) if num_free > 1 else 0.0
+    terms = np.where(known, belief_entropies, uniform)
+    if present is not None:
+        terms = np.where(present, terms, 0.0)
+    return terms.sum(axis=-1)
+
+
 def diffuse_search_map(
     search_entropy: np.ndarray, mean_adjacency: sp.spmatrix, coef: float
 ) -> np.ndarray:

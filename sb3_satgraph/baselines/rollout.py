@@ -1,0 +1,177 @@
+"""A non-myopic planner: every move scored by futures played forward with a base planner.
+
+The rollout algorithm (Bertsekas) over the robot's belief. For each valid move, the same
+``samples`` futures, drawn from what the robot knows (its beliefs, its search map and a
+posterior over the targets it has not found, :func:`~sb3_satgraph.world.futures.
+sample_futures`), are played ``horizon`` steps: the move first, then the base planner
+(greedy) in every future. Each step costs what the task's metric counts (the target
+entropy of J, undiscovered targets at ``log2 N``; the search map's total in ``search``),
+discounted; the state reached at the horizon is charged for the rest of the episode as if
+it stayed as it is (``tail``), a value at the horizon that makes a target found before it
+worth its saving over the whole remaining episode. The move with the lowest expected cost
+is taken; the base planner's own move wins unless another is better by more than
+``margin`` standard errors of the paired difference.
+
+It reads only :class:`~sb3_satgraph.world.knowledge.RobotKnowledge` (no true targets);
+its draws come from the agent's own generator, so an episode is reproducible for a seed.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from sb3_satgraph.baselines.base import Agent
+from sb3_satgraph.baselines.greedy import greedy_moves
+from sb3_satgraph.world.futures import FutureSimulator, sample_futures
+
+#: Bounds of the options: the cost of a decision grows with samples x moves x horizon.
+MAX_SAMPLES = 1024
+MAX_HORIZON = 10_000
+
+
+class RolloutAgent(Agent):
+    """Rollout over greedy on sampled futures of the robot's belief (one robot).
+
+    Parameters
+    ----------
+    samples : int
+        Futures per move (the same futures for every move: common random numbers).
+    horizon : int
+        Steps played in each future (cut at the episode's end).
+    discount : float
+        Per-step discount of the cost, in (0, 1].
+    tail : bool
+        Charge the state at the horizon for the remaining steps of the episode
+        (discounted), as if it stayed as it is.
+    margin : float
+        Standard errors by which a move must beat the base planner's own move to be taken
+        (0: any lower mean cost).
+    """
+
+    name = "rollout"
+
+    def __init__(
+        self,
+        samples: int = 8,
+        horizon: int = 30,
+        discount: float = 0.98,
+        tail: bool = True,
+        margin: float = 0.0,
+    ) -> None:
+        if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)):
+            raise ValueError(f"samples must be an int in [1, {MAX_SAMPLES}], got {samples!r}")
+        if not 1 <= samples <= MAX_SAMPLES:
+            raise ValueError(f"samples must be in [1, {MAX_SAMPLES}], got {samples}")
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)):
+            raise ValueError(f"horizon must be an int in [1, {MAX_HORIZON}], got {horizon!r}")
+        if not 1 <= horizon <= MAX_HORIZON:
+            raise ValueError(f"horizon must be in [1, {MAX_HORIZON}], got {horizon}")
+        if not (isinstance(discount, (int, float)) and 0.0 < float(discount) <= 1.0):
+            raise ValueError(f"discount must be a number in (0, 1], got {discount!r}")
+        if not (isinstance(margin, (int, float)) and 0.0 <= float(margin) < float("inf")):
+            raise ValueError(f"margin must be a finite number >= 0, got {margin!r}")
+        self.samples, self.horizon = int(samples), int(horizon)
+        self.discount, self.tail, self.margin = float(discount), bool(tail), float(margin)
+        self._simulator: FutureSimulator | None = None
+
+    def reset(self, env: Any, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        if self.num_robots != 1:
+            raise ValueError(
+                f"agent 'rollout' plans one robot; this env has num_robots={self.num_robots}"
+            )
+        world = self.world
+        if self._simulator is None or self._simulator.graph is not world.graph:
+            self._simulator = FutureSimulator(world.config, world.graph, world.fov_dense)
+
+    def move_costs(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """The valid moves, their ``(moves, samples)`` costs and the base planner's move.
+
+        Lower is better; row i is ``valid[i]``'s cost in each sampled future.
+        """
+        world, sim = self.world, self._simulator
+        cfg = world.config
+        valid = np.flatnonzero(world.action_mask())
+        # Without targets to draw and a perfect sensor, every future is the same.
+        samples = self.samples if cfg.has_track or cfg.p_detect < 1.0 else 1
+        futures = sample_futures(
+            cfg,
+            world.t,
+            world.robot,
+            np.asarray(world.search_entropy),
+            np.asarray(world.beliefs),
+            np.asarray(world.known),
+            samples,
+            self.rng,
+        )
+        slots = futures.targets.shape[1]
+        remaining = max(cfg.max_steps - world.t, 1)
+        steps = min(self.horizon, remaining)
+        rng = self.rng
+        # Every draw is made per future and shared by all first moves.
+        walk = rng.integers(5, size=(steps, samples, slots))
+        ties = rng.random((steps, samples, 4))
+        detect = rng.random((steps, samples, slots)) if cfg.p_detect < 1.0 else None
+
+        base_move = int(greedy_moves(futures, sim, ties[0])[0])
+        batch = futures.repeat(len(valid))
+        copies = len(valid)
+        total = np.zeros(batch.size)
+        weight = 1.0
+        step_cost = np.zeros(batch.size)
+        for i in range(steps):
+            if i == 0:
+                moves = np.repeat(valid, samples)
+            else:
+                moves = greedy_moves(batch, sim, np.tile(ties[i], (copies, 1)))
+            sim.step(
+                batch,
+                moves,
+                np.tile(walk[i], (copies, 1)),
+                None if detect is None else np.tile(detect[i], (copies, 1)),
+            )
+            step_cost = sim.cost(batch)
+            total += weight * step_cost
+            weight *= self.discount
+        if self.tail and remaining > steps:
+            rest = remaining - steps
+            if self.discount < 1.0:
+                tail = weight * (1.0 - self.discount**rest) / (1.0 - self.discount)
+            else:
+                tail = float(rest)
+            total += tail * step_cost
+        return valid, total.reshape(copies, samples), base_move
+
+    def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
+        if self.world.action_mask().sum() <= 1:
+            return self._random_valid_move()  # nothing to choose
+        valid, costs, base_move = self.move_costs()
+        mean = costs.mean(axis=1)
+        best = int(np.flatnonzero(mean <= mean.min() + 1e-9)[0])
+        base = np.flatnonzero(valid == base_move)
+        if not len(base) or best == base[0]:
+            return int(valid[best])
+        gain = costs[base[0]] - costs[best]  # paired over the same futures
+        spread = gain.std(ddof=1) / np.sqrt(len(gain)) if len(gain) > 1 else 0.0
+        if gain.mean() > self.margin * spread + 1e-9:
+            return int(valid[best])
+        return int(base_move)
+
+
+def parse_options(text: str) -> dict[str, Any]:
+    """``"samples=16:horizon=60"`` -> ``{"samples": 16, "horizon": 60}`` (values are
+    Python literals: ints, floats, ``True``/``False``)."""
+    import ast
+
+    options: dict[str, Any] = {}
+    for item in filter(None, text.split(":")):
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"planner options are key=value separated by ':', got {item!r}")
+        try:
+            options[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            raise ValueError(f"option {key!r}: {value!r} is not a number or True/False") from None
+    return options

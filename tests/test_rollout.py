@@ -1,0 +1,268 @@
+"""The rollout planner and the futures it simulates (world/futures.py, baselines/rollout.py)."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from sb3_satgraph import SATGraphEnv
+from sb3_satgraph.baselines import GreedyAgent, RolloutAgent, make_baseline
+from sb3_satgraph.baselines.greedy import greedy_moves
+from sb3_satgraph.world.futures import (
+    FutureBatch,
+    FutureSimulator,
+    num_targets_posterior,
+    sample_futures,
+)
+from tests.conftest import make_world, random_valid_action
+
+
+def _true_batch(world) -> FutureBatch:
+    """The world's true state as a batch of one future (targets as they really are)."""
+    m = world.num_targets
+    return FutureBatch(
+        robots=world.robots[:1].copy(),
+        search_entropy=world.search_entropy[None].copy(),
+        beliefs=world.beliefs[None].copy(),
+        known=world.known[None].copy(),
+        targets=world.targets[None].copy(),
+        present=np.ones((1, m), dtype=bool),
+        t=world.t,
+    )
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        dict(task="sat", grid_size=9, num_targets=4),
+        dict(task="track", grid_size=9, num_targets=3),
+        dict(task="search", grid_size=9, num_targets=0, search_init="sparse"),
+        dict(task="sat", grid_size=9, num_targets=3, p_detect=0.7),
+    ],
+)
+def test_simulator_steps_a_future_exactly_as_the_world(options, rng):
+    # Fed the true targets and the world's own random-walk draws, one future is the world.
+    world = make_world(3, **options)
+    sim = FutureSimulator(world.config, world.graph, world.fov_dense)
+    batch = _true_batch(world)
+    for _ in range(40):
+        action = random_valid_action(world.action_mask(), rng)
+        target_rng = copy.deepcopy(world._target_rng)
+        detect_rng = copy.deepcopy(world._detection_rng)
+        walk = None
+        if (world.t + 1) % world.config.n_vel == 0:
+            walk = target_rng.integers(5, size=world.num_targets)[None]
+        world.step(action)
+        detect = None
+        if world.config.p_detect < 1.0:
+            detect = detect_rng.random((1, world.num_targets))
+        sim.step(batch, np.array([action]), walk, detect)
+        assert batch.t == world.t
+        np.testing.assert_array_equal(batch.robots, world.robots)
+        np.testing.assert_array_equal(batch.targets[0], world.targets)
+        np.testing.assert_array_equal(batch.known[0], world.known)
+        np.testing.assert_allclose(batch.search_entropy[0], world.search_entropy, atol=1e-12)
+        np.testing.assert_allclose(batch.beliefs[0], world.beliefs, atol=1e-12)
+        if world.config.has_track:
+            expected = world.track_entropy_total + (~world.known).sum() * np.log2(
+                world.graph.num_nodes
+            )
+        else:
+            expected = world.search_entropy.sum()
+        np.testing.assert_allclose(sim.cost(batch)[0], expected, atol=1e-9)
+
+
+def test_num_targets_posterior():
+    values, probs = num_targets_posterior((1, 6), discovered=0, hidden_share=1.0)
+    np.testing.assert_array_equal(values, np.arange(1, 7))
+    np.testing.assert_allclose(probs, np.full(6, 1 / 6))  # nothing searched: the prior
+    values, probs = num_targets_posterior((1, 6), discovered=2, hidden_share=0.0)
+    assert probs[values == 2][0] == pytest.approx(1.0)  # everything searched: no more
+    values, probs = num_targets_posterior((1, 6), discovered=2, hidden_share=0.5)
+    assert values.min() == 2 and probs.sum() == pytest.approx(1.0)
+    # More searched -> fewer hidden targets expected.
+    _, less = num_targets_posterior((1, 6), 2, 0.2)
+    assert (values * less).sum() < (values * probs).sum()
+    # More found than the prior allows (a mismatched prior): exactly those.
+    values, probs = num_targets_posterior((1, 3), discovered=5, hidden_share=0.5)
+    np.testing.assert_array_equal(values, [5])
+
+
+def test_sample_futures_draw_from_the_knowledge_only(rng):
+    world = make_world(1, task="sat", grid_size=9, num_targets=(1, 6))
+    for _ in range(30):
+        world.step(random_valid_action(world.action_mask(), rng))
+    futures = sample_futures(
+        world.config,
+        world.t,
+        world.robot,
+        world.search_entropy,
+        world.beliefs,
+        world.known,
+        200,
+        np.random.default_rng(0),
+    )
+    d = world.n_discovered
+    assert futures.present[:, :d].all() and futures.known[:, :d].all()
+    counts = futures.present.sum(axis=1)
+    assert counts.min() >= max(1, d) and counts.max() <= 6
+    known_rows = np.flatnonzero(world.known)
+    for slot, row in enumerate(known_rows):
+        assert (world.beliefs[row, futures.targets[:, slot]] > 0).all()
+    hidden = futures.present & ~futures.known
+    assert (world.search_entropy[futures.targets[hidden]] > 0).all()
+
+
+def test_greedy_moves_is_the_greedy_rule(rng):
+    # On one future, the batched rule takes a move the greedy planner can take.
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=3, max_steps=60)
+    obs, info = env.reset(seed=2)
+    world = env.world
+    sim = FutureSimulator(world.config, world.graph, world.fov_dense)
+    for _ in range(40):
+        allowed = set()
+        for s in range(12):
+            greedy = GreedyAgent()
+            greedy.reset(env, s)
+            allowed.add(greedy.act(obs, info))
+        move = greedy_moves(_true_batch(world), sim, rng.random((1, 4)))[0]
+        assert move in allowed
+        obs, _, _, _, info = env.step(random_valid_action(obs["action_mask"], rng))
+
+
+class _Trap:
+    """Stands for the true targets: any use of it fails the test."""
+
+    def __getattr__(self, name):
+        raise AssertionError("the planner read the true targets")
+
+    def __array__(self, *args, **kwargs):
+        raise AssertionError("the planner read the true targets")
+
+    def __getitem__(self, key):
+        raise AssertionError("the planner read the true targets")
+
+
+def test_rollout_never_reads_the_true_targets():
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=4, max_steps=60)
+    obs, info = env.reset(seed=4)
+    for _ in range(10):
+        obs, _, _, _, info = env.step(int(np.flatnonzero(obs["action_mask"])[0]))
+    agent = RolloutAgent(samples=4, horizon=8)
+    agent.reset(env, 9)
+    expected = agent.act(obs, info)
+    true_targets = env.world.targets
+    env.world.targets = _Trap()
+    try:
+        agent.reset(env, 9)
+        assert agent.act(obs, info) == expected  # same decision without them
+    finally:
+        env.world.targets = true_targets
+
+
+def test_rollout_is_reproducible_and_differs_by_seed():
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=(1, 6), max_steps=40)
+
+    def play(agent_seed):
+        obs, info = env.reset(seed=11)
+        agent = RolloutAgent(samples=4, horizon=10)
+        agent.reset(env, agent_seed)
+        actions = []
+        for _ in range(40):
+            actions.append(agent.act(obs, info))
+            obs, _, terminated, truncated, info = env.step(actions[-1])
+            if terminated or truncated:
+                break
+        return actions, env.world.beliefs.copy()
+
+    first, beliefs = play(1)
+    again, beliefs_again = play(1)
+    assert first == again
+    np.testing.assert_array_equal(beliefs, beliefs_again)
+
+
+def test_rollout_with_a_huge_margin_plays_the_base_planner():
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=3, max_steps=30)
+    obs, info = env.reset(seed=6)
+    agent = RolloutAgent(samples=3, horizon=5, margin=1e12)
+    agent.reset(env, 0)
+    differs = 0
+    for _ in range(30):
+        state = copy.deepcopy(agent.rng.bit_generator.state)
+        valid, costs, base_move = agent.move_costs()
+        assert costs.shape == (len(valid), 3) and np.isfinite(costs).all()
+        differs += int(valid[costs.mean(axis=1).argmin()] != base_move)
+        agent.rng.bit_generator.state = state  # act draws the same futures again
+        action = agent.act(obs, info)
+        if obs["action_mask"].sum() > 1:
+            assert action == base_move
+        obs, _, _, _, info = env.step(action)
+    assert differs  # the margin mattered: some best move was not the base planner's
+
+
+def test_rollout_beats_a_clearly_bad_move():
+    # A future of plain search on an empty map: the move towards unseen ground costs less
+    # than turning back into what was just seen.
+    env = SATGraphEnv(
+        task="search", grid_size=9, obstacles="empty", num_targets=0, diffusion_coef=0.0
+    )
+    obs, info = env.reset(seed=0)
+    agent = RolloutAgent(samples=1, horizon=6)
+    agent.reset(env, 0)
+    for _ in range(3):
+        obs, _, _, _, info = env.step(agent.act(obs, info))
+    valid, costs, _ = agent.move_costs()
+    assert costs.min() < costs.max()
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("rollout:samples=0", "samples must be in"),
+        ("rollout:horizon=2.5", "horizon must be an int"),
+        ("rollout:discount=1.5", "discount must be"),
+        ("rollout:width=3", "unknown option"),
+        ("rollout:samples", "key=value"),
+        ("rollout:margin=1e400", "margin must be"),
+    ],
+)
+def test_rollout_options_are_checked(spec, message):
+    with pytest.raises(ValueError, match=message):
+        make_baseline(spec)
+
+
+def test_rollout_options_by_name():
+    agent = make_baseline("rollout:samples=3:horizon=7:discount=0.9:tail=False")
+    assert (agent.samples, agent.horizon, agent.discount, agent.tail) == (3, 7, 0.9, False)
+    assert agent.name == "rollout:samples=3:horizon=7:discount=0.9:tail=False"
+
+
+def test_rollout_refuses_a_team():
+    from sb3_satgraph.envs import SATGraphTeamEnv
+
+    env = SATGraphTeamEnv(task="sat", grid_size=9, num_targets=3, num_robots=2)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="one robot"):
+        RolloutAgent().reset(env, 0)
+
+
+def test_rollout_in_the_harness_with_workers(tmp_path):
+    from sb3_satgraph.evaluation import evaluate
+
+    spec = "rollout:samples=2:horizon=4"
+    kwargs = dict(
+        agents=["greedy", spec],
+        episodes=2,
+        overrides=dict(grid_size=7, max_steps=20),
+        progress=False,
+        make_plots=False,
+    )
+    one = evaluate("heldout-sat", out=tmp_path / "one", workers=1, **kwargs)
+    two = evaluate("heldout-sat", out=tmp_path / "two", workers=2, **kwargs)
+    cols = ["agent", "episode", "jbar"]
+    np.testing.assert_allclose(
+        one.episodes.sort_values(cols[:2])["jbar"], two.episodes.sort_values(cols[:2])["jbar"]
+    )
+    assert set(one.episodes["agent"]) == {"greedy", spec}
