@@ -67,7 +67,9 @@ class PlainHeteroNetwork(nn.Module):
         self.hidden_dim = hidden_dim
         self.abstract_input = abstract_input
         self.layers = nn.ModuleList()
-        place_dim = abstract_dim = in_dim
+        place_dim = in_dim
+        # The constant abstract row is read by its is_abstract column alone, as ours is.
+        abstract_dim = 1 if abstract_input == "constant" else in_dim
         gat = dict(heads=1, concat=False, add_self_loops=False, residual=True)
         for layer in range(NUM_LAYERS):
             attention = GATv2Conv((place_dim, abstract_dim), hidden_dim, **gat)
@@ -76,7 +78,7 @@ class PlainHeteroNetwork(nn.Module):
             self.layers.append(HeteroConv(convs, aggr="sum"))
             place_dim = abstract_dim = hidden_dim
         self.score = nn.Sequential(
-            nn.Linear(2 * hidden_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, 1)
+            nn.Linear(2 * hidden_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, 1, bias=False)
         )
         self.critic = nn.Sequential(nn.Linear(2 * hidden_dim, hidden_dim), nn.ReLU())
 
@@ -98,6 +100,8 @@ class PlainHeteroNetwork(nn.Module):
             pooled = scatter(x_dict["place"], batch["place"].batch, 0, reduce="mean")
             pooled[:, IS_ABSTRACT] = 1.0
             x_dict["abstract"] = pooled
+        else:
+            x_dict["abstract"] = x_dict["abstract"][:, IS_ABSTRACT : IS_ABSTRACT + 1]
         edges = {key: batch[key].edge_index for key in (P2P, N2A, P2A)}
         for depth, layer in enumerate(self.layers):
             out = layer(x_dict, edges)

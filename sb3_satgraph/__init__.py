@@ -22,4 +22,21 @@ def load_pretrained(name: str, device: str = "cpu", **kwargs: Any):
     return load(name, device=device, **kwargs)
 
 
-__all__ = ["ENV_IDS", "SATGraphEnv", "__version__", "load_pretrained", "register_envs"]
+def make_pretrained_env(name: str, **overrides: Any):
+    """The Gymnasium env a shipped model (``"sat"``, ...) or a saved ``.zip`` was made for.
+
+    See :func:`sb3_satgraph.pretrained_env.make_pretrained_env`.
+    """
+    from sb3_satgraph.pretrained_env import make_pretrained_env as make
+
+    return make(name, **overrides)
+
+
+__all__ = [
+    "ENV_IDS",
+    "SATGraphEnv",
+    "__version__",
+    "load_pretrained",
+    "make_pretrained_env",
+    "register_envs",
+]

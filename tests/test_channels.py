@@ -469,10 +469,10 @@ def test_every_parameter_trains_with_the_pooled_abstract_input(gnn):
         # Every input column of the query projection learnt (some element changed).
         assert not unchanged[name].all(dim=0).any(), name
 
-    # The thesis's constant row [0, 0, 0, 1, 0, 0, 0, 0, 0]: every weight multiplying a
-    # zero entry gets exactly zero gradient, so those columns never move.
-    unchanged, _ = _train_and_diff(gnn, "constant")
+    # The thesis's constant row [0, 0, 0, 1, 0, 0, 0, 0, 0]: weights on its zero entries
+    # could never get a gradient, so the attention reads its is_abstract column alone, and
+    # that column learns.
+    unchanged, params = _train_and_diff(gnn, "constant")
     for suffix in ("lin_r.weight", "res.weight"):
         (name,) = [n for n in unchanged if n.startswith(prefix) and n.endswith(suffix)]
-        columns = unchanged[name].all(dim=0)
-        assert columns.tolist() == [i != IS_ABSTRACT for i in range(NUM_NODE_FEATURES + 3)]
+        assert params[name].shape[1] == 1 and not unchanged[name].all(), name

@@ -187,9 +187,10 @@ def test_masked_directions_are_never_sampled():
         obs, *_ = env.step(0)
     model = _ppo()
     policy = model.policy
-    # Bias the scorer hard towards every direction; only the mask may stop it.
+    # Push every direction's score far up (the output layer has no bias: scale its
+    # weight); only the mask may stop it.
     with th.no_grad():
-        policy.features_extractor.network.score[-1].bias.fill_(50.0)
+        policy.features_extractor.network.score[-1].weight.fill_(50.0)
     batch = {k: np.repeat(v[None], 4000, axis=0) for k, v in obs.items()}
     actions = policy.predict_graph(batch, deterministic=False)
     assert set(np.unique(actions)) <= set(np.flatnonzero(obs["action_mask"]))
@@ -243,8 +244,9 @@ def test_gradients_reach_every_parameter_in_one_ppo_update(gnn):
     model.learn(64)
     assert seen and all(np.isfinite(g) and g > 0 for g in seen.values()), seen
     changed = [n for n, p in policy.named_parameters() if not th.equal(p, before[n])]
-    # Layer 1's attention query is the abstract node's constant input row, so its lin_r
-    # only shifts every neighbour's score alike: its gradient is real but ~1e-10.
+    # Layer 1's attention query is the abstract node's constant input row (its
+    # is_abstract column), so its lin_r shifts every neighbour's score nearly alike: its
+    # gradient is real but ~1e-10, below one float step of Adam's update here.
     frozen = set(before) - set(changed)
     assert all("layers.0" in n and "lin_r" in n for n in frozen), frozen
 

@@ -73,9 +73,13 @@ from sb3_satgraph.policies.sparse import (
 GNN_TYPES = ("hetero", "gcn", "static_attention")
 #: What the abstract node starts from: ``"constant"`` is the observation's row
 #: ``[0, 0, 0, 1, 0, 0]`` (the thesis); ``"pooled"`` is the mean of the place nodes' input
-#: rows (with ``is_abstract`` 1). A constant query row leaves every weight that multiplies
-#: its zero entries (layer 1's GATv2 ``lin_r`` and residual) with exactly zero gradient.
+#: rows (with ``is_abstract`` 1). A constant row carries one value, its ``is_abstract`` 1:
+#: the first attention whose query it is (layer 1's, or layer 3's for static attention)
+#: reads that one column, since weights on its zero entries could never get a gradient
+#: (:data:`CONSTANT_QUERY_COLUMNS`).
 ABSTRACT_INPUTS = ("constant", "pooled")
+#: The columns of the constant abstract row that the attention reads: ``is_abstract``.
+CONSTANT_QUERY_COLUMNS = slice(IS_ABSTRACT, IS_ABSTRACT + 1)
 NUM_LAYERS = 3
 #: Logit of a masked direction: -inf would make 0 * log(0) = NaN in the entropy term.
 MASKED_LOGIT = -1e8
@@ -244,6 +248,9 @@ class HeteroGraphEncoder(nn.Module):
         Attention heads of every GATv2Conv (averaged, so the width stays ``hidden_dim``).
     in_dim : int
         Node feature columns (6, plus any extra observation channels).
+    abstract_dim : int, optional
+        Columns of the abstract node's input row (``in_dim`` unless given): 1 for the
+        constant row, whose only informative entry is ``is_abstract``.
     """
 
     def __init__(
@@ -252,11 +259,13 @@ class HeteroGraphEncoder(nn.Module):
         local_attention: bool = True,
         heads: int = 1,
         in_dim: int = NUM_NODE_FEATURES,
+        abstract_dim: int | None = None,
     ):
         super().__init__()
         self.local_attention = local_attention
         self.layers = nn.ModuleList()
-        place_dim = abstract_dim = in_dim
+        place_dim = in_dim
+        abstract_dim = in_dim if abstract_dim is None else abstract_dim
         for layer in range(NUM_LAYERS):
             convs: dict = {
                 PLACE_TO_PLACE: SymmetricGCNConv(place_dim, hidden_dim),
@@ -454,7 +463,11 @@ class SATGraphNetwork(nn.Module):
     in_dim : int
         Node feature columns of the observation.
     abstract_input : str
-        ``"constant"`` (thesis) or ``"pooled"``, see :data:`ABSTRACT_INPUTS`.
+        ``"constant"`` (thesis) or ``"pooled"``, see :data:`ABSTRACT_INPUTS`. With
+        ``"constant"`` the attention encoders read only the row's ``is_abstract`` column
+        (:data:`CONSTANT_QUERY_COLUMNS`), so that every parameter can train; models saved
+        with the full-width weights load by keeping those weights' ``is_abstract`` column,
+        which computes the same function.
     """
 
     def __init__(
@@ -482,11 +495,52 @@ class SATGraphNetwork(nn.Module):
         if gnn == "gcn":
             self.encoder: nn.Module = HomogeneousGCNEncoder(hidden_dim, in_dim)
         else:
-            self.encoder = HeteroGraphEncoder(hidden_dim, gnn == "hetero", heads, in_dim)
+            self.encoder = HeteroGraphEncoder(
+                hidden_dim, gnn == "hetero", heads, in_dim, 1 if self._narrow_query else None
+            )
+        # The output layer has no bias: it would add one number to every neighbour's
+        # score, which the softmax over them ignores, so it could never get a gradient.
         self.score = nn.Sequential(
-            nn.Linear(2 * hidden_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, 1)
+            nn.Linear(2 * hidden_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, 1, bias=False)
         )
+        self.register_load_state_dict_pre_hook(SATGraphNetwork._upgrade_saved_state)
         self.critic = nn.Sequential(nn.Linear(2 * hidden_dim, hidden_dim), nn.ReLU())
+
+    @property
+    def _narrow_query(self) -> bool:
+        """Whether the abstract node's input is the constant row's ``is_abstract`` column:
+        the attention encoders with ``abstract_input="constant"``. (In the GCN ablation the
+        abstract node is an ordinary node, whose row is aggregated with its neighbours'.)"""
+        return self.gnn != "gcn" and self.abstract_input == "constant"
+
+    def _query_attention(self) -> GATv2Conv:
+        """The first GATv2Conv whose query is the abstract node's input row."""
+        for layer in self.encoder.layers:
+            for edge in (NEIGHBOR_TO_ABSTRACT, PLACE_TO_ABSTRACT):
+                if edge in layer.convs:
+                    return layer.convs[edge]
+        raise AssertionError("an attention encoder has an attention into the abstract node")
+
+    def _upgrade_saved_state(self, state_dict: dict, prefix: str, *args) -> None:
+        """Load a state dict saved with parameters this network no longer creates.
+
+        * The scoring MLP's output bias: one number added to every neighbour's score,
+          which no softmax, action or gradient ever saw (it is dropped).
+        * A full-width query on the constant row: such a model's ``lin_r`` and residual
+          multiply ``[0, .., 1 (is_abstract), .., 0]``, so only their ``is_abstract``
+          column ever acted (or trained); keeping it alone gives the same outputs to the
+          last bit (the other products were exact zeros).
+        """
+        state_dict.pop(f"{prefix}score.2.bias", None)
+        if not self._narrow_query:
+            return
+        gat = self._query_attention()
+        name = next(name for name, module in self.named_modules() if module is gat)
+        for part in ("lin_r", "res"):
+            key = f"{prefix}{name}.{part}.weight"
+            saved = state_dict.get(key)
+            if saved is not None and saved.dim() == 2 and saved.shape[1] > 1:
+                state_dict[key] = saved[:, CONSTANT_QUERY_COLUMNS].clone()
 
     def _pooled_abstract_input(self, data: HeteroData) -> th.Tensor:
         """The pooled abstract row of each sample: its places' mean input, ``is_abstract`` 1."""
@@ -509,13 +563,16 @@ class SATGraphNetwork(nn.Module):
         tuple of dict
             Per place: ``place_spread``, layer 1's ``[A x, 1]`` (not for the GCN ablation,
             whose adjacency also joins the abstract nodes). Per sample: ``abstract_input``,
-            the pooled abstract row (with ``abstract_input="pooled"``).
+            the pooled abstract row (with ``abstract_input="pooled"``) or the constant
+            row's ``is_abstract`` column (with ``"constant"``, the attention encoders).
         """
         places, samples = {}, {}
         if self.gnn != "gcn":
             places["place_spread"] = spread_with_ones(data[PLACE_TO_PLACE].adjacency, data[PLACE].x)
         if self.abstract_input == "pooled":
             samples["abstract_input"] = self._pooled_abstract_input(data)
+        elif self._narrow_query:
+            samples["abstract_input"] = data[ABSTRACT].x[:, CONSTANT_QUERY_COLUMNS].contiguous()
         return places, samples
 
     def _heads(
@@ -540,8 +597,9 @@ class SATGraphNetwork(nn.Module):
 
     def reference(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
         """:meth:`forward` through the encoder's PyG-layer path (same outputs, slower)."""
-        if self.abstract_input == "pooled":
-            data[ABSTRACT].x = self._pooled_abstract_input(data)
+        _, samples = self.observation_terms(data)
+        if "abstract_input" in samples:
+            data[ABSTRACT].x = samples["abstract_input"]
         place, abstract = self.encoder.reference(data)
         pooled = _mean_per_sample(place, data[PLACE].batch, data.num_graphs)
         return self._heads(place[data.neighbor_index], pooled, abstract, data)

@@ -25,11 +25,13 @@ from torch import nn
 from torch_geometric.data import HeteroData
 
 from sb3_satgraph.envs.observation import (
+    IS_ABSTRACT,
     OBSERVATION_KEYS,
     TARGET_XI,
     feature_columns,
     parse_channels,
 )
+from sb3_satgraph.policies.checks import check_graph_observation
 from sb3_satgraph.policies.decode import (
     ROLLOUT_SAMPLES,
     GraphCache,
@@ -177,6 +179,67 @@ def _acting_mode() -> contextlib.AbstractContextManager:
     return th.inference_mode()
 
 
+def _optimizer_state_upgrade(named: list[tuple[str, tuple[int, ...]]]) -> Any:
+    """A load hook giving an older save's optimizer state this policy's parameter layout.
+
+    Models saved before the network stopped creating parameters that could never train
+    hold optimizer state for them: one more entry (the scoring MLP's output bias, right
+    after its weight) and, with the constant abstract row, ``lin_r`` / residual moments
+    over every input column rather than its ``is_abstract`` one (``networks.py``,
+    ``SATGraphNetwork._upgrade_saved_state``, does the same for the weights). Without
+    this, continuing to train such a model (``satgraph-train -i``) would fail to load the
+    optimizer, or fail at its first step on the moments' shapes.
+
+    Parameters
+    ----------
+    named : list of (str, tuple of int)
+        This policy's parameters in optimizer order: name and shape.
+    """
+    names = [name for name, _ in named]
+    shapes = [shape for _, shape in named]
+    dropped_bias = "network.score.2.bias"
+
+    def hook(optimizer: th.optim.Optimizer, state_dict: dict[str, Any]) -> dict | None:
+        groups = state_dict.get("param_groups", [])
+        if len(groups) != 1:
+            return None  # not a layout this policy ever saved: torch's own checks apply
+        ids = list(groups[0]["params"])
+        old_names = names
+        if len(ids) == len(names) + 1:
+            old_names = []
+            for name in names:
+                old_names.append(name)
+                if name.endswith("network.score.2.weight"):
+                    old_names.append(name.removesuffix("weight") + "bias")
+        if len(ids) != len(old_names):
+            return None
+        keep = [i for i, name in enumerate(old_names) if not name.endswith(dropped_bias)]
+        if len(keep) != len(names):
+            return None
+        state: dict = {}
+        for new_id, old_index in enumerate(keep):
+            entry = state_dict.get("state", {}).get(ids[old_index])
+            if entry is None:
+                continue
+            shape = shapes[new_id]
+            state[new_id] = {
+                key: (
+                    value[:, IS_ABSTRACT : IS_ABSTRACT + 1].clone()
+                    if th.is_tensor(value)
+                    and value.dim() == 2
+                    and len(shape) == 2
+                    and shape[1] == 1
+                    and value.shape[0] == shape[0]
+                    and value.shape[1] > IS_ABSTRACT
+                    else value
+                )
+                for key, value in entry.items()
+            }
+        return {"state": state, "param_groups": [{**groups[0], "params": list(range(len(keep)))}]}
+
+    return hook
+
+
 class _GraphPolicyMixin:
     """What both policies share: construction, the split latents and raw-graph prediction."""
 
@@ -195,6 +258,13 @@ class _GraphPolicyMixin:
                 "set hidden_dim instead"
             )
         kwargs["net_arch"] = []
+        if not kwargs.get("share_features_extractor", True):
+            # Separate actor and critic extractors would each build the whole network,
+            # and the actor's critic head and the critic's scoring MLP would never train.
+            raise ValueError(
+                "share_features_extractor must be True for SATGraphPolicy (the actor and "
+                "the critic read one graph network), got False"
+            )
         features_kwargs = dict(gnn=gnn, hidden_dim=hidden_dim, heads=heads, **extra)
         # A policy re-created by BasePolicy.load passes the saved extractor kwargs back.
         features_kwargs.update(kwargs.pop("features_extractor_kwargs", None) or {})
@@ -226,7 +296,6 @@ class _GraphPolicyMixin:
         for extractor in {self.pi_features_extractor, self.vf_features_extractor}:
             output = extractor.network.score[-1]
             nn.init.orthogonal_(output.weight, gain=0.01)  # near-uniform initial policy
-            nn.init.zeros_(output.bias)
         # ... and the optimizer is rebuilt so that it holds exactly the parameters in use.
         options = dict(self.optimizer_kwargs)
         if self.optimizer_class in (th.optim.Adam, th.optim.AdamW) and not (
@@ -236,12 +305,46 @@ class _GraphPolicyMixin:
             # tensors: 0.9 against 3.1 ms per step here, a few % of an SGD update.
             options["fused"] = True
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **options)
+        named = [(name, tuple(p.shape)) for name, p in self.named_parameters()]
+        self.optimizer.register_load_state_dict_pre_hook(_optimizer_state_upgrade(named))
 
     def set_training_mode(self, mode: bool) -> None:
         # SB3 calls this on every predict(); walking ~40 submodules costs ~0.2 ms, a tenth
         # of a decision. Nothing here sets submodule modes separately, so skip no-ops.
         if self.training != mode:
             super().set_training_mode(mode)
+
+    def check_observation(self, observation: dict[str, Any]) -> None:
+        """Refuse an observation this policy cannot read, naming its layout.
+
+        See :func:`~sb3_satgraph.policies.checks.check_graph_observation`: the number of
+        node columns must be the model's (its ``observation_channels`` and
+        ``team_column``), every value finite and every index inside the padding.
+
+        Raises
+        ------
+        ValueError
+            Naming the model's ``observation_channels`` and how to make its env.
+        """
+        extractor = self.features_extractor
+        check_graph_observation(observation, extractor.observation_channels, extractor.team_column)
+
+    def obs_to_tensor(self, observation: Any) -> tuple[Any, bool]:
+        # SB3's predict() calls this first; its own shape check would answer a wrong
+        # layout with "Unexpected observation shape", which does not say which env the
+        # model needs, so ours runs before it.
+        if isinstance(observation, dict):
+            self.check_observation(observation)
+            nodes = np.shape(observation["x"])[-2]
+            expected = self.observation_space["x"].shape[0]
+            if nodes != expected:
+                raise ValueError(
+                    f"observation: x is padded to {nodes} nodes, this model's observation "
+                    f"space to {expected}; act with model.policy.predict_graph(obs), which "
+                    "takes any padding, or pad the env like the model (max_nodes="
+                    f"{expected}, max_edges={self.observation_space['edge_mask'].shape[0]})"
+                )
+        return super().obs_to_tensor(observation)
 
     def predict_graph(
         self, observation: dict[str, np.ndarray], deterministic: bool = True
@@ -252,10 +355,14 @@ class _GraphPolicyMixin:
         model was trained with; the graph network itself is size-agnostic, so this
         method feeds it directly. It returns an int array of actions, ``()`` for a single
         observation or ``(B,)`` for a batch.
+
+        Raises
+        ------
+        ValueError
+            If the observation has another node-column layout than the model's, holds
+            NaN, or an index outside its padding (:meth:`check_observation`).
         """
-        missing = set(OBSERVATION_KEYS) - set(observation)
-        if missing:
-            raise ValueError(f"observation lacks the keys {sorted(missing)}")
+        self.check_observation(observation)
         single = np.ndim(observation["x"]) == 2
         tensors = {
             key: th.as_tensor(np.asarray(observation[key], dtype=np.float32), device=self.device)
