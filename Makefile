@@ -46,8 +46,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_eval.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check sb3_satgraph tests benchmarks scripts
-	$(BIN)/ruff format --check sb3_satgraph tests benchmarks scripts
+	$(BIN)/ruff check sb3_satgraph tests benchmarks scripts experiments
+	$(BIN)/ruff format --check sb3_satgraph tests benchmarks scripts experiments
 
 clean:
 	rm -rf $(VENV) build *.egg-info demo_output sb3_satgraph/policies/_native*.so

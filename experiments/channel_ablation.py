@@ -1,6 +1,6 @@
 """What the policy sees: cross-entropy to the teacher for each observation variant.
 
-    python scripts/channel_ablation.py logs/pretrained/hetero-sat/imitate/cloned.imitate
+    python experiments/channel_ablation.py logs/pretrained/hetero-sat/imitate/cloned.imitate
 
 Fits a fresh `hetero` student on one saved imitation round (``--train``, default round 0:
 the teacher's own states) and scores it on another (``--test``, default round 1: states

@@ -1,6 +1,6 @@
 """Is there a planner teacher for pure search that beats both greedy and NBV m_p=3?
 
-    python scripts/search_teacher_probe.py --episodes 60
+    python experiments/search_teacher_probe.py --episodes 60
 
 Greedy removes search entropy fastest early, NBV m_p=3 removes the most by the end
 (``heldout-search``). A student of greedy inherits greedy's end; a teacher that switches
