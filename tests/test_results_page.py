@@ -3,19 +3,16 @@ held-out set-ups, 20 for team-21), and rebuilt from disk."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
+from sb3_satgraph.evaluation import results_page as make_results
 from sb3_satgraph.evaluation.scenarios import get_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("make_results", ROOT / "scripts" / "make_results.py")
-make_results = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(make_results)
 
 
 @pytest.mark.parametrize("scenario", make_results.ORDER)
