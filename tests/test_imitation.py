@@ -165,7 +165,7 @@ def _record_round(model, config: ImitationConfig, round_index: int):
 
     def recording_predict(obs, deterministic=True):
         moves = predict(obs, deterministic=deterministic)
-        proposed.extend(int(m) for m in moves)
+        proposed.extend(int(m) for m in np.atleast_1d(moves))
         return moves
 
     model.policy.predict_graph = recording_predict
@@ -278,9 +278,9 @@ def test_more_rounds_continue_a_finished_run(finished_run, tmp_path, monkeypatch
     calls = []
     collect = imitation.collect_round
 
-    def recording(model, config, round_index, envs, on_step=None):
+    def recording(model, config, round_index, envs, on_step=None, **kwargs):
         calls.append(round_index)
-        return collect(model, config, round_index, envs, on_step)
+        return collect(model, config, round_index, envs, on_step, **kwargs)
 
     monkeypatch.setattr(imitation, "collect_round", recording)
     more = dataclasses.replace(config, rounds=3)
@@ -416,3 +416,57 @@ def test_cli_rejects_an_unknown_expert(tmp_path, capsys):
     assert len(lines) == 1 and lines[0].startswith("satgraph-imitate: error:"), lines
     assert "nope" in lines[0]
     assert not (tmp_path / "m.zip").exists()
+
+
+def _same_data(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_parallel_labelling_equals_sequential(tmp_path):
+    # Round 1 mixes the student's own moves in (beta = 0.5): the workers must rebuild the
+    # same student and sample the same moves, with the rollout planner as the teacher.
+    config = _config(expert="rollout:samples=2:horizon=4", steps_per_round=60, n_envs=3)
+    envs = [make_env(config) for _ in range(config.n_envs)]
+    model = make_student(config, envs[0])
+    sequential = collect_round(model, config, 1, envs)
+    parallel = collect_round(model, config, 1, envs, workers=2)
+    _same_data(sequential, parallel)
+    assert len(sequential["action"]) >= 60
+    # A chunk does not depend on which env object or process labels it.
+    alone = collect_round(model, config, 1, envs[:1], workers=1)
+    _same_data(sequential, alone)
+
+
+def test_killed_labelling_resumes_from_its_saved_chunks(tmp_path, monkeypatch):
+    config = _config(steps_per_round=90, n_envs=3)
+    envs = [make_env(config) for _ in range(config.n_envs)]
+    model = make_student(config, envs[0])
+    expected = collect_round(model, config, 1, envs)
+    chunk_dir = tmp_path / "round-1.chunks"
+    collect = imitation.collect_chunk
+    labelled = []
+
+    def killed_after_two(model, config, round_index, chunk, env, on_step=None):
+        if len(labelled) == 2:
+            raise KeyboardInterrupt  # the run is killed in its third chunk
+        labelled.append(chunk)
+        return collect(model, config, round_index, chunk, env, on_step)
+
+    monkeypatch.setattr(imitation, "collect_chunk", killed_after_two)
+    with pytest.raises(KeyboardInterrupt):
+        collect_round(model, config, 1, envs, chunk_dir=chunk_dir)
+    assert sorted(p.name for p in chunk_dir.iterdir()) == ["chunk-0.npz", "chunk-1.npz"]
+    labelled.clear()
+    monkeypatch.setattr(imitation, "collect_chunk", collect)
+    calls = []
+
+    def recording(model, config, round_index, chunk, env, on_step=None):
+        calls.append(chunk)
+        return collect(model, config, round_index, chunk, env, on_step)
+
+    monkeypatch.setattr(imitation, "collect_chunk", recording)
+    resumed = collect_round(model, config, 1, envs, chunk_dir=chunk_dir)
+    assert calls == [2]  # only the chunk that had not been saved
+    _same_data(expected, resumed)

@@ -24,11 +24,17 @@ import numpy as np
 
 from sb3_satgraph.baselines.base import Agent
 from sb3_satgraph.baselines.greedy import greedy_moves
-from sb3_satgraph.world.futures import FutureSimulator, sample_futures
+from sb3_satgraph.world.futures import (
+    FutureSimulator,
+    expected_hidden_targets,
+    sample_futures,
+)
 
 #: Bounds of the options: the cost of a decision grows with samples x moves x horizon.
 MAX_SAMPLES = 1024
 MAX_HORIZON = 10_000
+#: How the targets not yet discovered enter a future's cost.
+HIDDEN = ("expected", "sampled")
 
 
 class RolloutAgent(Agent):
@@ -48,6 +54,11 @@ class RolloutAgent(Agent):
     margin : float
         Standard errors by which a move must beat the base planner's own move to be taken
         (0: any lower mean cost).
+    hidden : str
+        The targets not yet discovered (``sat``): ``"expected"`` counts them without
+        drawing them, their expected number (:func:`~sb3_satgraph.world.futures.
+        expected_hidden_targets`) times ``log2 N`` spread over the search map, so that
+        clearing a bit of it saves its share; ``"sampled"`` draws them into each future.
     """
 
     name = "rollout"
@@ -59,7 +70,11 @@ class RolloutAgent(Agent):
         discount: float = 0.98,
         tail: bool = True,
         margin: float = 0.0,
+        hidden: str = "expected",
     ) -> None:
+        if hidden not in HIDDEN:
+            raise ValueError(f"hidden must be one of {', '.join(HIDDEN)}, got {hidden!r}")
+        self.hidden = hidden
         if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)):
             raise ValueError(f"samples must be an int in [1, {MAX_SAMPLES}], got {samples!r}")
         if not 1 <= samples <= MAX_SAMPLES:
@@ -94,18 +109,28 @@ class RolloutAgent(Agent):
         world, sim = self.world, self._simulator
         cfg = world.config
         valid = np.flatnonzero(world.action_mask())
-        # Without targets to draw and a perfect sensor, every future is the same.
-        samples = self.samples if cfg.has_track or cfg.p_detect < 1.0 else 1
+        search = np.asarray(world.search_entropy)
+        sampled = self.hidden == "sampled"
+        hidden_weight = 0.0
+        if not sampled and search.sum() > 0:
+            # A hidden target lies in proportion to the search map (MODEL.md 4): each bit
+            # cleared removes its share of the expected log2 N per hidden target.
+            hidden = expected_hidden_targets(cfg, search, world.n_discovered)
+            hidden_weight = hidden * np.log2(world.graph.num_nodes) / search.sum()
+        # Nothing random to draw (no target in the futures, a perfect sensor): one future.
+        random = world.n_discovered or (sampled and cfg.has_track) or cfg.p_detect < 1.0
         futures = sample_futures(
             cfg,
             world.t,
             world.robot,
-            np.asarray(world.search_entropy),
+            search,
             np.asarray(world.beliefs),
             np.asarray(world.known),
-            samples,
+            self.samples if random else 1,
             self.rng,
+            hidden_targets=sampled,
         )
+        samples = futures.size
         slots = futures.targets.shape[1]
         remaining = max(cfg.max_steps - world.t, 1)
         steps = min(self.horizon, remaining)
@@ -132,7 +157,7 @@ class RolloutAgent(Agent):
                 np.tile(walk[i], (copies, 1)),
                 None if detect is None else np.tile(detect[i], (copies, 1)),
             )
-            step_cost = sim.cost(batch)
+            step_cost = sim.cost(batch, hidden_weight)
             total += weight * step_cost
             weight *= self.discount
         if self.tail and remaining > steps:

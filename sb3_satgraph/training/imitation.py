@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 import zipfile
 from collections.abc import Callable
@@ -110,8 +111,9 @@ class ImitationConfig:
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         for name in ("learning_rate", "max_grad_norm"):
-            if not float(getattr(self, name)) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+            # inf passes "> 0" and turns every weight into NaN in the first step.
+            if not 0 < float(getattr(self, name)) < float("inf"):
+                raise ValueError(f"{name} must be a finite number > 0, got {getattr(self, name)!r}")
         for name in ("beta_decay", "gamma"):
             if not 0.0 <= float(getattr(self, name)) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
@@ -177,14 +179,25 @@ def _discounted(rewards: list[float], gamma: float) -> np.ndarray:
     return out
 
 
-def collect_round(
+def chunk_states(config: ImitationConfig) -> int:
+    """Labelled states each chunk of a round collects, at least (whole episodes kept)."""
+    return -(-config.steps_per_round // config.n_envs)
+
+
+def collect_chunk(
     model: Any,
     config: ImitationConfig,
     round_index: int,
-    envs: list[gym.Env],
+    chunk: int,
+    env: gym.Env,
     on_step: Callable[[int], None] | None = None,
 ) -> dict[str, np.ndarray]:
-    """Play whole episodes with the teacher/student mixture; label every state.
+    """Play whole episodes with the teacher/student mixture in one env; label every state.
+
+    Chunk ``chunk`` of round ``round_index`` is a pure function of the config, those two
+    numbers and the student's weights: its episode seeds, coin flips and the student's
+    samples come from streams of its own, so chunks can be labelled in any order, in any
+    process, and a killed round resumes at the first chunk it had not saved.
 
     Returns
     -------
@@ -193,54 +206,46 @@ def collect_round(
         :data:`_GRAPH_KEYS` (one row per episode; ``graph`` indexes them).
     """
     beta = config.beta_decay**round_index
-    rng = np.random.default_rng(_round_seed(config, round_index, 0))
-    th.manual_seed(int(rng.integers(2**31)))
-    teachers = [_teacher(config, env) for env in envs]
-    episode_seeds = _round_seed(config, round_index, 1)
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, round_index, 0, chunk]))
+    episode_seeds = np.random.SeedSequence([config.seed, round_index, 1, chunk])
+    teacher = _teacher(config, env)
     states: dict[str, list] = {key: [] for key in _STATE_KEYS}
     graphs: dict[str, list] = {key: [] for key in _GRAPH_KEYS}
-    rewards: list[list[float]] = [[] for _ in envs]
-    first_state = [0] * len(envs)
-
-    def start(i: int) -> tuple[dict, dict, int]:
-        seed = int(episode_seeds.spawn(1)[0].generate_state(1)[0])
-        obs, info = envs[i].reset(seed=seed)
-        teachers[i].reset(envs[i], seed)
-        first_state[i] = len(states["action"])
-        graphs_index = len(graphs["node_mask"])
-        for key in _GRAPH_KEYS:
-            graphs[key].append(obs[key])
-        rewards[i] = []
-        return obs, info, graphs_index
-
-    current = [start(i) for i in range(len(envs))]
-    active = list(range(len(envs)))
-    while active:
-        obs_batch = _stack([current[i][0] for i in active])
-        student_moves = model.policy.predict_graph(obs_batch, deterministic=False)
-        still = []
-        for slot, i in enumerate(active):
-            obs, info, graph = current[i]
-            label = int(teachers[i].act(obs, info))
-            move = label if rng.random() < beta else int(student_moves[slot])
-            for key in ("x", "neighbors", "action_mask"):
-                states[key].append(obs[key])
-            states["robot"].append(obs["robot"])
-            states["graph"].append(graph)
-            states["action"].append(label)
-            obs, reward, terminated, truncated, info = envs[i].step(move)
-            rewards[i].append(float(reward))
-            if on_step is not None:
-                on_step(1)
-            if terminated or truncated:
-                states["return"].extend(_discounted(rewards[i], config.gamma))
-                if len(states["action"]) >= config.steps_per_round:
-                    continue
-                current[i] = start(i)
-            else:
-                current[i] = (obs, info, graph)
-            still.append(i)
-        active = still
+    target = chunk_states(config)
+    threads = th.get_num_threads()
+    # One thread and a generator of the chunk's own: the student's samples are the same
+    # in every process, whatever else ran before.
+    with th.random.fork_rng(devices=[]):
+        th.manual_seed(int(rng.integers(2**31)))
+        th.set_num_threads(1)
+        try:
+            while len(states["action"]) < target:
+                seed = int(episode_seeds.spawn(1)[0].generate_state(1)[0])
+                obs, info = env.reset(seed=seed)
+                teacher.reset(env, seed)
+                graph = len(graphs["node_mask"])
+                for key in _GRAPH_KEYS:
+                    graphs[key].append(obs[key])
+                rewards: list[float] = []
+                done = False
+                while not done:
+                    label = int(teacher.act(obs, info))
+                    move = label
+                    if rng.random() >= beta:
+                        move = int(model.policy.predict_graph(obs, deterministic=False))
+                    for key in ("x", "neighbors", "action_mask"):
+                        states[key].append(obs[key])
+                    states["robot"].append(obs["robot"])
+                    states["graph"].append(graph)
+                    states["action"].append(label)
+                    obs, reward, terminated, truncated, info = env.step(move)
+                    rewards.append(float(reward))
+                    done = terminated or truncated
+                    if on_step is not None:
+                        on_step(1)
+                states["return"].extend(_discounted(rewards, config.gamma))
+        finally:
+            th.set_num_threads(threads)
     data = {key: np.asarray(states[key]) for key in _STATE_KEYS}
     data["x"] = data["x"].astype(np.float32)
     data["robot"] = data["robot"].reshape(-1, 1).astype(np.float32)
@@ -250,6 +255,97 @@ def collect_round(
     for key in _GRAPH_KEYS:
         data[key] = np.stack(graphs[key])
     return data
+
+
+def _collect_chunk_in_worker(
+    config_json: dict[str, Any], round_index: int, chunk: int, weights: dict[str, th.Tensor]
+) -> dict[str, np.ndarray]:
+    """:func:`collect_chunk` in a worker process, on a student rebuilt from ``weights``."""
+    config = ImitationConfig(**config_json)
+    env = make_env(config)
+    model = make_student(config, env)
+    model.policy.load_state_dict(weights)
+    return collect_chunk(model, config, round_index, chunk, env)
+
+
+def collect_round(
+    model: Any,
+    config: ImitationConfig,
+    round_index: int,
+    envs: list[gym.Env],
+    on_step: Callable[[int], None] | None = None,
+    workers: int = 1,
+    chunk_dir: Path | None = None,
+) -> dict[str, np.ndarray]:
+    """Label one round: ``config.n_envs`` chunks (:func:`collect_chunk`), merged in order.
+
+    Parameters
+    ----------
+    model : PPO
+        The student entering the round.
+    config : ImitationConfig
+        The run.
+    round_index : int
+        The round (its teacher share is ``beta_decay ** round_index``).
+    envs : list of gym.Env
+        Envs for chunks labelled in this process (chunk i uses ``envs[i % len(envs)]``).
+    on_step : callable, optional
+        Called with the number of states labelled (progress).
+    workers : int
+        Processes labelling chunks side by side (1: this process); the labels are the
+        same for any number.
+    chunk_dir : Path, optional
+        Where each finished chunk is saved (``chunk-<i>.npz``) and found again on resume.
+
+    Returns
+    -------
+    dict of numpy.ndarray
+        The round's dataset (as :func:`merge` of its chunks).
+    """
+    chunks: list[dict[str, np.ndarray] | None] = [None] * config.n_envs
+    paths = [
+        None if chunk_dir is None else chunk_dir / f"chunk-{i}.npz" for i in range(config.n_envs)
+    ]
+    for i, path in enumerate(paths):
+        if path is not None and path.is_file():
+            chunks[i] = _load_npz(path)
+            if chunks[i] is not None and on_step is not None:
+                on_step(len(chunks[i]["action"]))
+    todo = [i for i, data in enumerate(chunks) if data is None]
+    if chunk_dir is not None:
+        chunk_dir.mkdir(parents=True, exist_ok=True)
+
+    def finished(i: int, data: dict[str, np.ndarray]) -> None:
+        chunks[i] = data
+        if paths[i] is not None:
+            _save_npz(data, paths[i])
+
+    if workers <= 1 or len(todo) <= 1:
+        for i in todo:
+            finished(i, collect_chunk(model, config, round_index, i, envs[i % len(envs)], on_step))
+    else:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from multiprocessing import get_context
+
+        from sb3_satgraph.evaluation.runner import _init_worker
+
+        weights = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+        with ProcessPoolExecutor(
+            max_workers=min(workers, len(todo)),
+            mp_context=get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(os.getpid(),),
+        ) as pool:
+            futures = {
+                pool.submit(_collect_chunk_in_worker, config.to_json(), round_index, i, weights): i
+                for i in todo
+            }
+            for future in as_completed(futures):
+                data = future.result()
+                finished(futures[future], data)
+                if on_step is not None:
+                    on_step(len(data["action"]))
+    return merge([data for data in chunks if data is not None])
 
 
 def merge(datasets: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
@@ -362,6 +458,7 @@ def imitate(
     work_dir: str | Path,
     progress: bool = True,
     ppo_kwargs: dict[str, Any] | None = None,
+    workers: int = 1,
 ):
     """Run (or resume) behaviour cloning + DAgger; return the fitted PPO model.
 
@@ -376,6 +473,9 @@ def imitate(
         A tqdm bar over the labelled states.
     ppo_kwargs : dict, optional
         Other PPO settings of the returned model (they only matter for fine-tuning).
+    workers : int
+        Processes labelling a round's chunks side by side (the labels do not depend on
+        it); worth it for a slow teacher such as ``rollout``.
 
     Returns
     -------
@@ -394,7 +494,10 @@ def imitate(
     done_rounds = [k for k in range(config.rounds) if (work_dir / f"student-{k}.zip").is_file()]
     first = max(done_rounds) + 1 if done_rounds else 0
     if first:
-        model = PPO.load(work_dir / f"student-{first - 1}.zip", env=None, device="cpu")
+        # Its own students, loaded without unpickling (docs/security.md).
+        from sb3_satgraph.safe_load import load_for_training
+
+        model = load_for_training(PPO, work_dir / f"student-{first - 1}.zip", device="cpu")
     else:
         model = make_student(config, envs[0], **(ppo_kwargs or {}))
     datasets = []
@@ -414,8 +517,12 @@ def imitate(
         path = work_dir / f"round-{k}.npz"
         data = _load_npz(path) if path.is_file() else None
         if data is None:
-            data = collect_round(model, config, k, envs, on_step=bar.update)
+            chunk_dir = work_dir / f"round-{k}.chunks"
+            data = collect_round(
+                model, config, k, envs, bar.update, workers=workers, chunk_dir=chunk_dir
+            )
             _save_npz(data, path)
+            shutil.rmtree(chunk_dir, ignore_errors=True)
         else:
             bar.update(len(data["action"]))
         before = teacher_agreement(model, data)

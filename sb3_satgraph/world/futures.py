@@ -120,6 +120,19 @@ def num_targets_posterior(
     return values, weight / weight.sum()
 
 
+def expected_hidden_targets(
+    config: WorldConfig, search_entropy: np.ndarray, discovered: int
+) -> float:
+    """The expected number of targets not yet discovered (0 unless the task is ``sat``),
+    under :func:`num_targets_posterior`."""
+    if not (config.has_search and config.has_track) or not len(search_entropy):
+        return 0.0
+    values, probs = num_targets_posterior(
+        config.num_targets, discovered, float(search_entropy.mean())
+    )
+    return float(((values - discovered) * probs).sum())
+
+
 def sample_futures(
     config: WorldConfig,
     t: int,
@@ -129,6 +142,7 @@ def sample_futures(
     known: np.ndarray,
     num: int,
     rng: np.random.Generator,
+    hidden_targets: bool = True,
 ) -> FutureBatch:
     """Draw ``num`` futures from what the robot knows (see the module's text).
 
@@ -148,17 +162,22 @@ def sample_futures(
         B, the number of futures.
     rng : numpy.random.Generator
         The planner's generator (never the world's streams).
+    hidden_targets : bool
+        Draw the targets not yet discovered (``sat``); without them a future holds only
+        the discovered targets, for planners that count the undiscovered ones in
+        expectation (:func:`expected_hidden_targets`).
     """
     n = len(search_entropy)
     rows = np.flatnonzero(known)
     d = len(rows)
-    if config.has_search and config.has_track:
+    if config.has_search and config.has_track and hidden_targets:
         values, probs = num_targets_posterior(
             config.num_targets, d, float(search_entropy.mean()) if n else 0.0
         )
         counts = rng.choice(values, size=num, p=probs)
     else:
-        # Track: every target is known at reset. Search: targets do not enter the reward.
+        # Track: every target is known at reset; search: targets do not enter the
+        # reward; or the undiscovered ones are left out.
         counts = np.full(num, d if config.has_track else 0)
     slots = max(int(counts.max()), d, 1)
 
@@ -275,11 +294,18 @@ class FutureSimulator:
             batch.beliefs[f, j] = 0.0
             batch.beliefs[f, j, batch.targets[f, j]] = 1.0
 
-    def cost(self, batch: FutureBatch) -> np.ndarray:
+    def cost(self, batch: FutureBatch, search_weight: float = 0.0) -> np.ndarray:
         """``(B,)`` what this step costs each future, the per-step summand of the task's
-        metric: the target entropy of J (MODEL.md 10, undiscovered targets at
-        ``log2 N``) for ``track`` and ``sat``, the search map's total for ``search``."""
+        metric: the target entropy of J (MODEL.md 10, undiscovered targets of the batch at
+        ``log2 N``) for ``track`` and ``sat``, the search map's total for ``search``.
+
+        ``search_weight`` adds that many times the search map's total in ``sat``: the
+        expected cost of the targets a batch does not hold (see
+        :class:`~sb3_satgraph.baselines.rollout.RolloutAgent`)."""
         if not self.config.has_track:
             return batch.search_entropy.sum(axis=1)
         entropies = model.belief_entropy(batch.beliefs)  # (B, M), 0 for unknown rows
-        return model.target_entropy(entropies, batch.known, self.graph.num_nodes, batch.present)
+        cost = model.target_entropy(entropies, batch.known, self.graph.num_nodes, batch.present)
+        if search_weight and self.config.has_search:
+            cost = cost + search_weight * batch.search_entropy.sum(axis=1)
+        return cost
