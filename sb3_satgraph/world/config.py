@@ -15,35 +15,26 @@ from typing import Any
 
 import numpy as np
 
+# The bounds live in limits.py, which maps.py reads too: importing them from there keeps
+# config -> maps one way (maps needs the bounds, config needs the map loaders).
+from sb3_satgraph.world.limits import (  # also imported from here by other modules
+    MAX_BELIEF_ENTRIES,
+    MAX_FOV_ENTRIES,
+    MAX_FOV_NODES,
+    MAX_ROBOTS,
+    MAX_STEPS,
+    MAX_TARGETS,
+    check_grid_size,
+)
+from sb3_satgraph.world.limits import MAX_GRID_SIZE as MAX_GRID_SIZE
+from sb3_satgraph.world.limits import MAX_LATTICE_POINTS as MAX_LATTICE_POINTS
+from sb3_satgraph.world.maps import largest_free_component, load_user_map
+
 TASKS = ("search", "track", "sat")
 SEARCH_INITS = ("dense", "sparse", "mixed")
 GENERATED_MAPS = ("empty", "cluttered")
 
 DEFAULT_GRID_SIZE = 15
-
-#: Upper bounds of the options that size an allocation. Generous for the thesis's maps
-#: (at most 21x21, 20 targets), small enough that a typo fails at once with a
-#: ``ValueError`` naming the option instead of a ``MemoryError`` seconds later.
-#:
-#: ``MAX_LATTICE_POINTS``  ``grid_size**2`` (every lattice point may be a node): 10^5,
-#:                         i.e. ``grid_size <= 316``.
-#: ``MAX_TARGETS``         the largest ``num_targets``: beliefs are a dense (M, N) array.
-#: ``MAX_FOV_NODES``       nodes in one field of view, ``sensor_range / resolution``
-#:                         lattice steps in radius, clipped to the map.
-#: ``MAX_FOV_ENTRIES``     lattice points x field-of-view nodes: the entries of the
-#:                         field-of-view matrix (about 16 bytes each while it is built).
-#: ``MAX_STEPS``           ``max_steps`` (every step is recorded) and ``n_vel``.
-MAX_LATTICE_POINTS = 100_000
-MAX_GRID_SIZE = 316
-MAX_TARGETS = 10_000
-#: The largest beliefs array, targets x lattice points (float64: 400 MB).
-MAX_BELIEF_ENTRIES = 50_000_000
-MAX_FOV_NODES = 4096
-MAX_FOV_ENTRIES = 25_000_000
-MAX_STEPS = 1_000_000
-#: The largest team (``num_robots``, MODEL.md 11): every robot adds one sensing and, in the
-#: team env, one observation per step.
-MAX_ROBOTS = 64
 
 # Thesis section 4.2.2 / MODEL.md 6: episode length of `search` and `sat` per lattice size.
 _MAX_STEPS_ANCHORS = {11: 200, 15: 800, 21: 2000}
@@ -109,15 +100,6 @@ def parse_target_range(value: Any) -> tuple[int, int]:
     if high < low:
         raise ValueError(f"num_targets range must have low <= high, got {value!r}")
     return low, high
-
-
-def check_grid_size(name: str, grid_size: int) -> None:
-    """Raise a ``ValueError`` naming ``name`` if ``grid_size`` exceeds :data:`MAX_GRID_SIZE`."""
-    if grid_size > MAX_GRID_SIZE:
-        raise ValueError(
-            f"{name}: a {grid_size}x{grid_size} lattice is too large; at most "
-            f"{MAX_GRID_SIZE}x{MAX_GRID_SIZE} ({MAX_LATTICE_POINTS} lattice points)"
-        )
 
 
 @dataclass(frozen=True)
@@ -199,9 +181,6 @@ class WorldConfig:
     user_map: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        # Local import: maps imports this module's bounds (a cycle at import time otherwise).
-        from sb3_satgraph.world.maps import load_user_map
-
         set_ = object.__setattr__
         _choice("task", self.task, TASKS)
         _choice("search_init", self.search_init, SEARCH_INITS)
@@ -342,8 +321,6 @@ class WorldConfig:
     def max_free_nodes(self) -> int:
         """Upper bound on the free nodes of any episode's map."""
         if self.user_map is not None:
-            from sb3_satgraph.world.maps import largest_free_component
-
             return int((~largest_free_component(self.user_map)).sum())
         return self.grid_size * self.grid_size
 

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-from sb3_satgraph.world.config import MAX_GRID_SIZE, check_grid_size
+from sb3_satgraph.world.limits import MAX_GRID_SIZE, check_grid_size
 
 _FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
 _IMAGE_SUFFIXES = (".png", ".bmp", ".gif", ".pgm", ".ppm", ".tif", ".tiff", ".jpg", ".jpeg")
