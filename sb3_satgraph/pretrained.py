@@ -4,16 +4,15 @@ Each ``<gnn>-<task>[-<variant>].zip`` has a ``.json`` beside it with the config,
 steps, wall-clock and git commit that made it (``scripts/train_pretrained.py``).
 
 This module is the one owner of that contract: :func:`load_model` is the only place
-that decides between ``PPO`` and ``MaskablePPO``, and :func:`read_metadata` /
-:func:`write_metadata` the only reader and writer of the ``.json``.
+that loads a model to act (safely, without unpickling: :mod:`sb3_satgraph.safe_load`),
+and :func:`read_metadata` / :func:`write_metadata` the only reader and writer of the
+``.json``.
 """
 
 from __future__ import annotations
 
-import base64
 import json
 import os
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -21,9 +20,6 @@ MODELS_DIR = Path(__file__).resolve().parent / "models"
 
 #: Short names: the task alone means our policy (``gnn="hetero"``).
 _ALIASES = {"sat": "hetero-sat", "search": "hetero-search", "track": "hetero-track"}
-
-#: ``algo`` of the metadata (rl-zoo's names) for models trained with ``MaskablePPO``.
-_MASKABLE_ALGO = "ppo_mask"
 
 
 def available_models() -> dict[str, dict[str, Any]]:
@@ -41,11 +37,27 @@ def model_path(name: str) -> Path:
     Raises
     ------
     ValueError
-        If no model of that name ships, listing those that do.
+        If no model of that name ships, listing those that do, or if the name is not a
+        plain name (a path: ``../x``, ``/abs/x``, ``a/b``), which could reach a file
+        outside ``models/``.
     """
     name = _ALIASES.get(name, name)
+    # A shipped name is one file name of models/; load_model takes any other path.
+    if (
+        not isinstance(name, str)
+        or not name
+        or name in (".", "..")
+        or "/" in name
+        or "\\" in name
+        or "\0" in name
+        or Path(name).is_absolute()
+    ):
+        raise ValueError(
+            f"name must be the name of a shipped model (no folders), got {name!r}; load "
+            "another file with sb3_satgraph.pretrained.load_model(path)"
+        )
     path = MODELS_DIR / f"{name}.zip"
-    if not path.is_file():
+    if path.resolve().parent != MODELS_DIR.resolve() or not path.is_file():
         known = sorted(available_models()) or ["(none)"]
         raise ValueError(f"no pretrained model {name!r}; available: {', '.join(known)}")
     return path
@@ -110,26 +122,19 @@ def write_metadata(zip_path: str | os.PathLike[str], meta: dict[str, Any]) -> Pa
     return path
 
 
-def _is_maskable_zip(path: Path) -> bool:
-    """Whether the policy class saved in the SB3 zip ``path`` is a maskable policy."""
-    import cloudpickle
-    from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
+def load_model(
+    path: str | os.PathLike[str],
+    device: str = "cpu",
+    trust_pickle: bool = False,
+    **kwargs: Any,
+) -> Any:
+    """Load a saved SB3 model of a SATGraph policy, ``PPO`` or ``MaskablePPO``, to act.
 
-    with zipfile.ZipFile(path) as archive:
-        data = json.loads(archive.read("data"))
-    serialized = data.get("policy_class", {}).get(":serialized:")
-    if serialized is None:
-        return False
-    policy_class = cloudpickle.loads(base64.b64decode(serialized.encode()))
-    return isinstance(policy_class, type) and issubclass(policy_class, MaskableActorCriticPolicy)
-
-
-def load_model(path: str | os.PathLike[str], device: str = "cpu", **kwargs: Any) -> Any:
-    """Load a saved SB3 model of a SATGraph policy, ``PPO`` or ``MaskablePPO``.
-
-    The algorithm is the ``algo`` of the ``.json`` beside the zip when there is one
-    (``"ppo_mask"`` means ``MaskablePPO``), else it follows the policy class saved in
-    the zip: loading with the wrong class fails or, worse, silently drops the mask.
+    Nothing in the file is unpickled (:mod:`sb3_satgraph.safe_load`,
+    docs/security.md): the policy class must be one of ours, which also picks the
+    algorithm (a ``MaskableSATGraphPolicy`` is a ``MaskablePPO`` model, so the mask is
+    never dropped), the spaces are rebuilt from the saved env settings and the weights
+    load with ``torch.load(weights_only=True)``.
 
     Parameters
     ----------
@@ -137,27 +142,30 @@ def load_model(path: str | os.PathLike[str], device: str = "cpu", **kwargs: Any)
         The model's ``.zip``.
     device : str
         Torch device of the loaded policy.
+    trust_pickle : bool
+        Load with SB3's own ``load``, which unpickles the file's ``data`` (and so runs
+        whatever code it holds): only for files of a source you trust, e.g. to keep the
+        training state that the safe path leaves out.
     **kwargs
-        Passed on to ``load``.
+        Passed on to the loader (attributes set on the model, as for SB3's ``load``).
 
     Returns
     -------
     stable_baselines3.PPO or sb3_contrib.MaskablePPO
         The model with its policy.
-    """
-    import sb3_satgraph.policies  # noqa: F401  (the policy classes the zip refers to)
 
-    path = Path(path)
-    meta_path = path.with_suffix(".json")
-    if meta_path.is_file():
-        maskable = read_metadata(meta_path).get("algo") == _MASKABLE_ALGO
-    else:
-        maskable = _is_maskable_zip(path)
-    if maskable:
-        from sb3_contrib import MaskablePPO as algo
-    else:
-        from stable_baselines3 import PPO as algo
-    return algo.load(path, device=device, **kwargs)
+    Raises
+    ------
+    ValueError
+        One line naming the file if it is not a SATGraph model (empty, truncated, another
+        policy, a policy class outside the allow-list).
+    """
+    from sb3_satgraph.safe_load import algorithm_class, read_model_zip, safe_load
+
+    if trust_pickle:
+        algo = algorithm_class(read_model_zip(path).algo)
+        return algo.load(path, device=device, **kwargs)
+    return safe_load(path, device=device, **kwargs)
 
 
 def load_pretrained(name: str, device: str = "cpu", **kwargs: Any) -> Any:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from typing import NoReturn
 
 
@@ -13,6 +14,33 @@ def fail(parser: argparse.ArgumentParser, message: str) -> NoReturn:
     line, like their other errors.
     """
     parser.exit(2, f"{parser.prog}: error: {message}\n")
+
+
+def sigterm_as_ctrl_c() -> Callable[[], None]:
+    """Make SIGTERM stop this process as Ctrl-C does: a ``KeyboardInterrupt``.
+
+    ``kill <pid>``, a batch system or a container stop send SIGTERM, which by default
+    ends Python at once: no worker is stopped, no "run again to resume" line is printed.
+    As a ``KeyboardInterrupt`` it takes the command's Ctrl-C path (workers stopped,
+    finished work kept, exit status 130). Only the main thread can set a handler;
+    elsewhere nothing changes.
+
+    Returns
+    -------
+    callable
+        Puts the previous handler back.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    return lambda: signal.signal(signal.SIGTERM, previous)
 
 
 #: glibc settings for the commands that train or evaluate (``SATGRAPH_ALLOCATOR=default``

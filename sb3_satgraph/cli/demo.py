@@ -36,16 +36,23 @@ def main(argv: list[str] | None = None) -> int:
         fail(parser, f"--steps must be >= 1, got {args.steps}")
     if args.workers is not None and args.workers < 1:
         fail(parser, f"--workers must be >= 1 (leave it out for all cores), got {args.workers}")
+    from sb3_satgraph.cli import sigterm_as_ctrl_c
+
+    restore_sigterm = sigterm_as_ctrl_c()  # `kill` stops the demo as Ctrl-C does
     try:
         return _run(args)
     except ValueError as error:
         fail(parser, str(error))
+    except OSError as error:
+        fail(parser, f"cannot write {error.filename or args.out} ({error.strerror})")
     except KeyboardInterrupt:
         parser.exit(
             130,
             f"\n{parser.prog}: interrupted; run the same command again to resume (the "
             f"finished episodes in {args.out} are kept)\n",
         )
+    finally:
+        restore_sigterm()
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -10,7 +10,7 @@ import argparse
 import ast
 import sys
 
-from sb3_satgraph.cli import fail, restart_with_tuned_allocator
+from sb3_satgraph.cli import fail, restart_with_tuned_allocator, sigterm_as_ctrl_c
 from sb3_satgraph.evaluation.scenarios import SCENARIOS
 
 
@@ -63,6 +63,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backend", choices=("local", "ray"), default="local")
     parser.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
     parser.add_argument(
+        "--ray-listen-all",
+        action="store_true",
+        help="let a local Ray listen on this machine's address, so that other machines "
+        "can join it (default: 127.0.0.1 only; see docs/security.md)",
+    )
+    parser.add_argument(
         "--out", default=None, help="output folder (default eval_output/<scenario>)"
     )
     parser.add_argument(
@@ -97,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_satgraph.evaluation.harness import evaluate
 
     out = args.out or f"eval_output/{args.scenario}"
+    restore_sigterm = sigterm_as_ctrl_c()  # `kill` stops the run as Ctrl-C does
     try:
         result = evaluate(
             args.scenario,
@@ -111,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
             address=args.address,
             make_plots=not args.no_plots,
             compare_to=args.compare_to,
+            ray_listen_all=args.ray_listen_all,
         )
     except ValueError as error:
         print(f"satgraph-eval: error: {error}", file=sys.stderr)
@@ -122,6 +130,13 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 130
+    except OSError as error:
+        # Any write the harness did not name itself (a plot, a folder of its own).
+        where = error.filename or out
+        print(f"satgraph-eval: error: cannot write {where} ({error.strerror})", file=sys.stderr)
+        return 2
+    finally:
+        restore_sigterm()
     for spec in result.skipped_agents:
         print(f"note: {spec} is not shipped; skipped")
     print((result.out / "summary.md").read_text())

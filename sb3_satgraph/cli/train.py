@@ -5,7 +5,14 @@ Every rl-zoo option works (``--algo``, ``--env``, ``-n``, ``--seed``, ``--eval-f
 ``--storage``, ...); ``--conf-file`` defaults to the package's ``zoo_configs/<algo>.yml``
 and also takes the name of a packaged config (``--conf-file ppo_finetune``: the recipe
 for fine-tuning a model from ``satgraph-imitate`` with ``-i``).
-One option of ours:
+Two options of ours:
+
+``--trust-pickle``
+    Let ``-i`` / ``--resume`` load a model file the safe loader cannot rebuild (SB3's
+    own ``load``, which unpickles the file and so runs any code in it), and a
+    ``vecnormalize.pkl`` or ``replay_buffer.pkl`` beside it. Without it such files are
+    refused; SATGraph models written by this package load without it
+    (docs/security.md).
 
 ``--resume RUN_FOLDER``
     Continue an interrupted run from its newest valid ``rl_model_<steps>_steps.zip``
@@ -16,8 +23,8 @@ One option of ours:
 
 Mistakes in the options (an unknown ``-params`` key, a value that is not a Python
 literal, one that the algorithm rejects, a missing config or checkpoint) end with one
-``satgraph-train: error: ...`` line and exit status 2; Ctrl-C ends with a line saying how
-to resume.
+``satgraph-train: error: ...`` line and exit status 2; Ctrl-C (or SIGTERM) ends with a
+line saying how to resume and exit status 130.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from typing import Any
 
 import yaml
 
-from sb3_satgraph.cli import restart_with_tuned_allocator
+from sb3_satgraph.cli import restart_with_tuned_allocator, sigterm_as_ctrl_c
 from sb3_satgraph.training.zoo import (
     check_resume_env,
     continue_step_count,
@@ -38,6 +45,7 @@ from sb3_satgraph.training.zoo import (
     latest_checkpoint,
     register_with_zoo,
     resolve_config,
+    use_safe_pretrained_agent,
     use_team_vec_env,
 )
 
@@ -183,7 +191,7 @@ def build_zoo_argv(argv: list[str]) -> list[str]:
         total = _option(argv, "-n", "--n-timesteps")
         if total is None:
             with open(conf) as f:
-                config = yaml.load(f, Loader=yaml.UnsafeLoader)
+                config = yaml.safe_load(f)  # zoo configs use standard tags only
             if env_id not in config:
                 raise ValueError(f"--resume: {conf} has no entry for {env_id}; pass -n")
             total = config[env_id]["n_timesteps"]
@@ -195,6 +203,38 @@ def build_zoo_argv(argv: list[str]) -> list[str]:
         print(f"resuming {checkpoint} at step {done}: {remaining} steps to go")
         continue_step_count()
     return argv
+
+
+def check_storage(argv: list[str]) -> None:
+    """Open an Optuna ``--storage`` once before rl-zoo builds anything.
+
+    A URL SQLAlchemy cannot parse, a database that cannot be opened or a journal file in
+    a folder that cannot be written fails inside rl-zoo's optimisation with a traceback;
+    here it is one line.
+
+    Raises
+    ------
+    UsageError
+        Naming the storage.
+    """
+    storage = _option(argv, "--storage")
+    if storage is None:
+        return
+    import optuna
+
+    try:
+        if storage.endswith(".log"):
+            Path(storage).parent.mkdir(parents=True, exist_ok=True)
+            optuna.storages.journal.JournalFileBackend(storage)
+        else:
+            optuna.storages.get_storage(storage)
+    except Exception as error:  # noqa: BLE001  SQLAlchemy, OSError, optuna's own errors
+        first = str(error).strip().splitlines()
+        raise UsageError(
+            f"--storage {storage!r} cannot be opened ({type(error).__name__}: "
+            f"{first[0] if first else 'no detail'}); use e.g. sqlite:///study.db or "
+            "study.log"
+        ) from None
 
 
 def _watch_zoo(state: dict[str, Any]) -> Callable[[], None]:
@@ -257,13 +297,20 @@ def main(argv: list[str] | None = None) -> None:
     if argv is None:  # started as a command, not called from Python
         restart_with_tuned_allocator()
     argv = list(sys.argv[1:] if argv is None else argv)
+    # Ours, not rl-zoo's: taken out before rl-zoo parses the command line.
+    trust_pickle = "--trust-pickle" in argv
+    argv = [arg for arg in argv if arg != "--trust-pickle"]
     state: dict[str, Any] = {"setup_done": False}
     restore: Callable[[], None] = _nothing
     restore_vec_env: Callable[[], None] = _nothing
+    restore_loader: Callable[[], None] = _nothing
+    restore_sigterm = sigterm_as_ctrl_c()
     try:
         zoo_argv = build_zoo_argv(argv)
         register_with_zoo()
         check_hyperparams(zoo_argv)
+        check_storage(zoo_argv)
+        restore_loader = use_safe_pretrained_agent(trust_pickle)
         # A team id: every robot is one slot of the VecEnv rl-zoo builds (shared policy).
         restore_vec_env = use_team_vec_env(
             _option(zoo_argv, "--env"), _option(zoo_argv, "--vec-env")
@@ -285,12 +332,16 @@ def main(argv: list[str] | None = None) -> None:
     finally:
         restore()
         restore_vec_env()
+        restore_loader()
+        restore_sigterm()
     if "interrupted_at" in state:
+        # rl-zoo caught the Ctrl-C and saved the model; the run still did not finish.
         print(
             f"{PROG}: interrupted at step {state['interrupted_at']}; the model so far is "
             f"saved in {state['save_path']}; {_resume_hint(state)}",
             file=sys.stderr,
         )
+        sys.exit(130)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -14,9 +17,12 @@ from sb3_satgraph.evaluation.agents import check_agent, is_learned, learned_mode
 from sb3_satgraph.evaluation.runner import (
     EpisodeTask,
     _freeze,
+    agent_slug,
+    episode_key,
     episode_seed,
     file_hash,
     load_result,
+    output_error,
     run_tasks,
 )
 from sb3_satgraph.evaluation.scenarios import Scenario, get_scenario
@@ -56,7 +62,43 @@ def resolve_agents(agents: list[str] | None, scenario: Scenario) -> tuple[list[s
         return chosen, skipped
     for spec in agents:
         check_agent(spec)  # raises with the list of known agents
+    check_unique_agents(agents)
     return list(agents), []
+
+
+def check_unique_agents(agents: list[str]) -> None:
+    """Refuse an agent named twice and two agents whose result folders would be one.
+
+    An agent listed twice would count every episode twice; two names with the same
+    folder name (``a b.zip`` and ``a_b.zip``) would replace each other's episodes.
+
+    Raises
+    ------
+    ValueError
+        Naming the agents.
+    """
+    seen: dict[str, str] = {}
+    for spec in agents:
+        if spec in seen.values():
+            raise ValueError(f"agents: {spec!r} is listed twice; name each agent once")
+        slug = agent_slug(spec)
+        if slug in seen:
+            raise ValueError(
+                f"agents: {seen[slug]!r} and {spec!r} would share the result folder "
+                f"episodes/{slug}; rename one of the files"
+            )
+        seen[slug] = spec
+
+
+def check_model_files(agents: list[str]) -> None:
+    """Read every learned agent's model file once (safely), before any episode runs: a
+    file that is not a SATGraph model fails here in one line, not inside a worker."""
+    from sb3_satgraph.safe_load import read_model_zip
+
+    for spec in agents:
+        if is_learned(spec):
+            for path in learned_model_paths(spec):
+                read_model_zip(path)
 
 
 def reference_agent(agents: list[str], compare_to: str | None = None) -> str | None:
@@ -95,7 +137,7 @@ def prepare_out(out: str | Path) -> Path:
 RAY_CONNECT_TIMEOUT_S = 5.0
 
 
-def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT_S) -> None:
+def check_ray_address(address: str, timeout: float | None = None) -> None:
     """Fail fast if nothing listens at a Ray ``address`` (``host:port`` or
     ``ray://host:port``; ``auto`` and ``local`` are left to Ray).
 
@@ -104,6 +146,7 @@ def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT_S) -> N
     """
     import socket
 
+    timeout = RAY_CONNECT_TIMEOUT_S if timeout is None else timeout
     text = address.strip()
     if text in ("auto", "local"):
         return
@@ -111,14 +154,99 @@ def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT_S) -> N
     if not sep or not host or not port.isdigit():
         raise ValueError(f"address must be host:port or ray://host:port, got {address!r}")
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
-            pass
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout) as sock:
+            speaks_grpc = _answers_http2(sock, timeout)
     except OSError as error:
         raise ValueError(
             f"address: no Ray cluster answers at {address} within {timeout:g} s "
             f"({error.strerror or error}); start one with `ray start --head` or leave out "
             "--address for a local Ray"
         ) from None
+    if not speaks_grpc:
+        # Something listens, but not Ray: ray.init would wait on it for minutes.
+        raise ValueError(
+            f"address: {address} accepts connections but is not a Ray cluster (no gRPC "
+            f"answer within {timeout:g} s); give the head's GCS address, e.g. "
+            "127.0.0.1:6379"
+        )
+
+
+#: The HTTP/2 connection preface and an empty SETTINGS frame (RFC 9113, 3.4 and 6.5).
+_HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+
+
+def _answers_http2(sock: Any, timeout: float) -> bool:
+    """Whether the peer answers the HTTP/2 preface with a SETTINGS frame, as every gRPC
+    server (Ray's GCS and Ray Client) does at once; a bounded wait."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    sock.sendall(_HTTP2_PREFACE)
+    received = b""
+    while len(received) < 9:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        sock.settimeout(left)
+        try:
+            chunk = sock.recv(9 - len(received))
+        except TimeoutError:
+            return False
+        except OSError:
+            return False
+        if not chunk:
+            return False
+        received += chunk
+    return received[3] == 0x04  # the frame type of the server's first frame: SETTINGS
+
+
+#: Most episodes per point and agent: enough for any study (the thesis uses 50) and far
+#: from the millions of task records that exhaust memory before a single episode runs.
+MAX_EPISODES = 100_000
+#: Most episodes of a run in all (points x agents x training seeds x episodes).
+MAX_TOTAL_EPISODES = 2_000_000
+
+
+@contextmanager
+def out_lock(out: Path) -> Iterator[None]:
+    """Hold ``out/.lock`` for a run: one writer per output folder.
+
+    The lock is an ``fcntl.flock`` on the file, so the kernel drops it when the run ends
+    in any way (``kill -9`` included) and no stale lock is ever left. Where ``fcntl`` is
+    missing (Windows) there is no lock.
+
+    Raises
+    ------
+    ValueError
+        If another run holds it, with that run's process id.
+    """
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    path = out / ".lock"
+    try:
+        handle = open(path, "a+")  # noqa: SIM115  (held for the whole run)
+    except OSError as error:
+        raise output_error(path, error) from None
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            owner = handle.read().strip() or "?"
+            raise ValueError(
+                f"out: {out} is in use by another run (process {owner}, lock {path}); wait "
+                "for it to finish or choose another --out"
+            ) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        yield
+    finally:
+        handle.close()  # releases the lock
 
 
 def evaluate(
@@ -135,6 +263,7 @@ def evaluate(
     progress: bool = True,
     make_plots: bool = True,
     compare_to: str | None = None,
+    ray_listen_all: bool = False,
 ) -> EvaluationResult:
     """Run every agent on the same episodes of a scenario and report.
 
@@ -164,18 +293,29 @@ def evaluate(
         Episodes of a learned agent played in lockstep with one batched policy call per
         step (1: one by one); the results do not depend on it.
     backend : str
-        ``"local"`` or ``"ray"`` (``address`` joins an existing cluster).
+        ``"local"`` or ``"ray"`` (``address`` joins an existing cluster). A local Ray
+        listens on the loopback address only, unless ``ray_listen_all``.
     compare_to : str, optional
         Reference of the paired per-episode comparison (``paired.csv``, ``paired_*``
         columns of ``summary.csv``, a table per point in ``summary.md``); default: the
         first learned agent, none when there is no learned agent.
+    ray_listen_all : bool
+        Let a local Ray listen on the machine's address (so other machines can join it)
+        instead of 127.0.0.1 (docs/security.md).
+
+    Raises
+    ------
+    ValueError
+        For a bad option, an agent named twice, a model file that is not a SATGraph
+        model, an ``out`` another run is writing, or an output that cannot be written
+        (read-only, disk full), one line each.
     """
     scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
     agents, skipped = resolve_agents(agents, scenario)
     reference = reference_agent(agents, compare_to)
     episodes = scenario.episodes if episodes is None else int(episodes)
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise ValueError(f"episodes must be between 1 and {MAX_EPISODES}, got {episodes}")
     if workers is not None and int(workers) < 1:
         raise ValueError(f"workers must be >= 1 (leave it out for all cores), got {workers}")
     points = scenario.points(overrides)
@@ -187,6 +327,60 @@ def evaluate(
     if backend == "ray" and address:
         check_ray_address(address)
     members = {spec: check_agent(spec) for spec in agents}
+    total = len(points) * sum(members.values()) * episodes
+    if total > MAX_TOTAL_EPISODES:
+        raise ValueError(
+            f"episodes: {episodes} per point and agent make {total} episodes in all "
+            f"({len(points)} points); at most {MAX_TOTAL_EPISODES} per run"
+        )
+    check_model_files(agents)
+    with out_lock(out):
+        try:
+            return _run_and_report(
+                scenario,
+                agents,
+                skipped,
+                reference,
+                episodes,
+                seed,
+                out,
+                overrides,
+                points,
+                description,
+                members,
+                workers,
+                batch_size,
+                backend,
+                address,
+                progress,
+                make_plots,
+                ray_listen_all,
+            )
+        except OSError as error:
+            raise output_error(out, error) from None
+
+
+def _run_and_report(
+    scenario: Scenario,
+    agents: list[str],
+    skipped: list[str],
+    reference: str | None,
+    episodes: int,
+    seed: int,
+    out: Path,
+    overrides: dict[str, Any] | None,
+    points: list,
+    description: str,
+    members: dict[str, int],
+    workers: int | None,
+    batch_size: int,
+    backend: str,
+    address: str | None,
+    progress: bool,
+    make_plots: bool,
+    ray_listen_all: bool,
+) -> EvaluationResult:
+    """The part of :func:`evaluate` that writes into ``out`` (under its lock)."""
     tasks = [
         EpisodeTask(spec, member, label, _freeze(options), i, episode_seed(seed, label, i))
         for label, options in points
@@ -228,12 +422,15 @@ def evaluate(
         address=address,
         progress=progress,
         batch_size=batch_size,
+        ray_listen_all=ray_listen_all,
     )
 
+    # Only files of this run's keys: a table never mixes in another run's episodes.
+    hashes: dict[tuple[str, int], str] = {}
     results = [
         (
             {"agent": t.agent, "member": t.member, "point": t.point, "episode": t.episode},
-            load_result(t.file(out)),
+            load_result(t.file(out), key=episode_key(t, hashes)),
         )
         for t in tasks
     ]

@@ -44,6 +44,15 @@ _ARRAYS = (
 )
 
 
+def agent_slug(agent: str) -> str:
+    """The folder name of an agent's episodes under ``episodes/``.
+
+    Not one-to-one (``a b.zip`` and ``a_b.zip`` give ``a_b.zip``): the harness refuses
+    two agents of one slug (:func:`~sb3_satgraph.evaluation.harness.check_unique_agents`).
+    """
+    return re.sub(r"[^A-Za-z0-9_.=-]+", "_", agent)
+
+
 @dataclass(frozen=True)
 class EpisodeTask:
     """One episode to run: which agent, where, with which seed."""
@@ -56,7 +65,7 @@ class EpisodeTask:
     seed: int
 
     def file(self, root: Path) -> Path:
-        slug = re.sub(r"[^A-Za-z0-9_.=-]+", "_", f"{self.agent}")
+        slug = agent_slug(self.agent)
         point = re.sub(r"[^A-Za-z0-9_.=,-]+", "_", self.point)
         return root / "episodes" / slug / point / f"m{self.member}-e{self.episode:04d}.npz"
 
@@ -160,13 +169,36 @@ def episode_key(task: EpisodeTask, model_hashes: dict[tuple[str, int], str] | No
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def output_error(path: Path | str, error: OSError) -> ValueError:
+    """One line for a failed write: the path and the system's reason (read-only, full)."""
+    where = error.filename or path
+    return ValueError(f"cannot write {where} ({error.strerror or error})")
+
+
 def save_result(result: EpisodeResult, path: Path, key: str = "") -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write one episode's file atomically (a temporary file, then a rename).
+
+    Raises
+    ------
+    ValueError
+        If it cannot be written (read-only folder, disk full), naming the path; the
+        temporary file is removed.
+    """
     scalars = {k: v for k, v in asdict(result).items() if k not in _ARRAYS}
     tmp = path.with_name(path.name + ".tmp.npz")
     arrays = {k: getattr(result, k) for k in _ARRAYS}
-    np.savez(tmp, meta=json.dumps(scalars), key=np.array(key), **arrays)
-    os.replace(tmp, path)  # atomic: a killed run never leaves half a file
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(tmp, meta=json.dumps(scalars), key=np.array(key), **arrays)
+        os.replace(tmp, path)  # atomic: a killed run never leaves half a file
+    except OSError as error:
+        # A full disk leaves a partial temporary file: never leave it behind.
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        # Named by the episode's file, not the temporary one (which is gone).
+        raise ValueError(f"cannot write {path} ({error.strerror or error})") from None
 
 
 def stored_key(path: Path) -> str | None:
@@ -181,12 +213,31 @@ def stored_key(path: Path) -> str | None:
         return None
 
 
-def load_result(path: Path) -> EpisodeResult:
+def load_result(path: Path, key: str | None = None) -> EpisodeResult:
+    """Read an episode file; with ``key``, only if it was written for that key.
+
+    Raises
+    ------
+    ValueError
+        If the file is unreadable, or its key is not ``key`` (another run with other
+        settings wrote it), naming the file.
+    """
     try:
         with np.load(path) as data:
+            stored = str(data["key"]) if "key" in data.files else None
+            if key is not None and stored != key:
+                raise ValueError(
+                    f"episode file {path} was written with other settings than this run's "
+                    "(its key differs); another run may be writing this folder: rerun "
+                    "into a folder of its own"
+                )
             scalars = json.loads(str(data["meta"]))
             return EpisodeResult(**scalars, **{k: data[k] for k in _ARRAYS})
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as error:
+    except ValueError as error:
+        if "was written with other settings" in str(error):
+            raise
+        raise ValueError(f"episode file {path} is unreadable ({error}); delete it") from None
+    except (OSError, EOFError, KeyError, zipfile.BadZipFile) as error:
         raise ValueError(f"episode file {path} is unreadable ({error}); delete it") from None
 
 
@@ -206,28 +257,74 @@ def _save_unit(
 def _run_local(units: list[tuple], root: Path, workers: int, progress: bool, keys: dict) -> None:
     total = sum(len(unit) for unit in units)
     bar = tqdm(total=total, desc="episodes", unit="ep", disable=not progress)
-    if workers <= 1:
-        for unit in units:
-            _save_unit(unit, run_unit(unit), root, keys)
-            bar.update(len(unit))
-    else:
-        # spawn: safe with torch's thread pools, whatever the parent has done.
-        context = get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=context) as pool:
-            with _children_ignore_ctrl_c():
-                futures = {pool.submit(run_unit, unit): unit for unit in units}
-            try:
-                for future in as_completed(futures):
-                    _save_unit(futures[future], future.result(), root, keys)
-                    bar.update(len(futures[future]))
-            except KeyboardInterrupt:
-                # The workers ignore Ctrl-C: stop them now, not after their current
-                # episodes (the finished ones are saved; a rerun resumes from them).
-                for child in context.active_children():
-                    child.terminate()
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
-    bar.close()
+    try:
+        if workers <= 1:
+            for unit in units:
+                _save_unit(unit, run_unit(unit), root, keys)
+                bar.update(len(unit))
+        else:
+            _run_pool(units, root, workers, keys, bar)
+    finally:
+        bar.close()  # ended before any error line, which then stands alone
+
+
+def _run_pool(units: list[tuple], root: Path, workers: int, keys: dict, bar: tqdm) -> None:
+    # spawn: safe with torch's thread pools, whatever the parent has done.
+    context = get_context("spawn")
+    pool_options = {"initializer": _init_worker, "initargs": (os.getpid(),)}
+    with ProcessPoolExecutor(workers, mp_context=context, **pool_options) as pool:
+        with _children_ignore_ctrl_c():
+            futures = {pool.submit(run_unit, unit): unit for unit in units}
+        try:
+            for future in as_completed(futures):
+                _save_unit(futures[future], future.result(), root, keys)
+                bar.update(len(futures[future]))
+        except BaseException:
+            # Ctrl-C, SIGTERM or a failed write: the workers ignore Ctrl-C, so stop them
+            # now, not after all their queued episodes (the finished ones are saved; a
+            # rerun resumes from them).
+            for child in context.active_children():
+                child.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+#: Linux's prctl option: the signal a process gets when its parent dies.
+_PR_SET_PDEATHSIG = 1
+
+
+def _init_worker(parent_pid: int) -> None:
+    """Tie a worker process's life to its parent's (the command that started it).
+
+    A worker left behind by a parent killed with ``kill -9`` (or dead of any cause) would
+    go on holding its hundreds of MB. On Linux the kernel sends the worker SIGKILL when
+    its parent dies (``prctl(PR_SET_PDEATHSIG)``); elsewhere, or if prctl is missing, a
+    thread checks every second that the parent is still there. A parent that died
+    before this ran is noticed at once.
+    """
+    import sys
+    import time
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent_pid:
+        os._exit(1)  # the parent died before the death signal was armed
+    if not armed:
+
+        def watch() -> None:
+            while os.getppid() == parent_pid:
+                time.sleep(1.0)
+            os._exit(1)
+
+        threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
 @contextmanager
@@ -245,15 +342,49 @@ def _children_ignore_ctrl_c() -> Iterator[None]:
         signal.signal(signal.SIGINT, previous)
 
 
+#: Ray's environment switch that, set to 0, makes a node use the loopback address.
+_RAY_CLUSTER_SWITCH = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+def ray_init_options(address: str | None, listen_all: bool = False) -> dict[str, Any]:
+    """The options :func:`_run_ray` starts or joins Ray with (docs/security.md).
+
+    A local Ray (no ``address``) is started on the loopback address, without the
+    dashboard (an HTTP server that submits jobs), so that no other machine can reach it;
+    ``listen_all`` (``--ray-listen-all``) leaves the choice of address to Ray, which is
+    how a head that other machines join must run. Joining a cluster (``address``) uses
+    the cluster's own addresses.
+    """
+    options: dict[str, Any] = {"address": address, "include_dashboard": False}
+    if address is None and not listen_all:
+        options["_node_ip_address"] = "127.0.0.1"
+    return options
+
+
 def _run_ray(
-    units: list[tuple], root: Path, address: str | None, progress: bool, keys: dict
+    units: list[tuple],
+    root: Path,
+    address: str | None,
+    progress: bool,
+    keys: dict,
+    listen_all: bool = False,
 ) -> None:
+    local_only = address is None and not listen_all
+    if local_only:
+        # Ray turns 127.0.0.1 into the machine's address (and so listens on it) unless
+        # its clusters are off: this switch, read when ray is imported, keeps every Ray
+        # process (gcs_server, raylet, workers, this driver) on the loopback address.
+        os.environ[_RAY_CLUSTER_SWITCH] = "0"
     try:
         import ray
     except ImportError:
         raise ValueError("--backend ray needs Ray: pip install 'sb3-satgraph[ray]'") from None
     if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        if local_only:
+            from ray._private import ray_constants
+
+            ray_constants.ENABLE_RAY_CLUSTER = False  # if ray was imported before
+        ray.init(log_to_driver=False, **ray_init_options(address, listen_all))
     remote = ray.remote(run_unit)
     pending = {remote.remote(unit): unit for unit in units}
     total = sum(len(unit) for unit in units)
@@ -275,11 +406,13 @@ def run_tasks(
     address: str | None = None,
     progress: bool = True,
     batch_size: int = 50,
+    ray_listen_all: bool = False,
 ) -> list[EpisodeTask]:
     """Run the tasks without a result file of their own key; return those that were run.
 
     Learned agents' episodes run in lockstep batches of up to ``batch_size`` (1: one
-    by one), see :func:`run_unit`.
+    by one), see :func:`run_unit`. ``ray_listen_all`` lets a local Ray listen on the
+    machine's address instead of the loopback one (:func:`ray_init_options`).
     """
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
@@ -296,5 +429,5 @@ def run_tasks(
     if backend == "local":
         _run_local(units, root, workers or os.cpu_count() or 1, progress, keys)
     else:
-        _run_ray(units, root, address, progress, keys)
+        _run_ray(units, root, address, progress, keys, listen_all=ray_listen_all)
     return todo

@@ -116,6 +116,10 @@ def register_with_zoo() -> None:
 
     ALGOS.setdefault("ppo_mask", MaskablePPO)
     _resolve_rollout_buffer_class()
+    # rl-zoo reads a run's args.yml / config.yml with yaml.UnsafeLoader (docs/security.md).
+    from sb3_satgraph.safe_load import use_safe_yaml_in_zoo
+
+    use_safe_yaml_in_zoo()
     for algo in (PPO, A2C):
         algo.policy_aliases["SATGraphPolicy"] = SATGraphPolicy
     MaskablePPO.policy_aliases["SATGraphPolicy"] = MaskableSATGraphPolicy
@@ -219,6 +223,71 @@ def _with_team_column(function: Callable[..., dict[str, Any]]) -> Callable[..., 
         return params
 
     return team
+
+
+def use_safe_pretrained_agent(trust_pickle: bool = False) -> Callable[[], None]:
+    """Make rl-zoo load ``-i`` / ``--trained-agent`` without unpickling (docs/security.md).
+
+    rl-zoo continues training with ``ALGOS[algo].load(...)``, SB3's ``load``, which
+    unpickles the file's ``data``, and loads a ``vecnormalize.pkl`` or
+    ``replay_buffer.pkl`` beside it (pickles too). Here the model goes through
+    :func:`sb3_satgraph.safe_load.load_for_training`, which refuses a file whose
+    cloudpickled entries it cannot rebuild, and those pickles are refused, unless
+    ``trust_pickle`` (``--trust-pickle``), which keeps rl-zoo's own loading.
+
+    Returns
+    -------
+    callable
+        Puts rl-zoo's methods back.
+    """
+    import os
+
+    from rl_zoo3.exp_manager import ExperimentManager
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_satgraph.safe_load import load_for_training, refuse_pickle_file
+
+    original_load, original_normalize = (
+        ExperimentManager._load_pretrained_agent,
+        ExperimentManager._maybe_normalize,
+    )
+    if trust_pickle:
+        return lambda: None
+
+    def load_pretrained_agent(self: Any, hyperparams: dict[str, Any], env: Any) -> Any:
+        # rl-zoo's _load_pretrained_agent, with the safe loader in place of SB3's load.
+        print("Loading pretrained agent")
+        hyperparams.pop("policy", None)
+        hyperparams.pop("policy_kwargs", None)
+        folder = os.path.dirname(self.trained_agent)
+        refuse_pickle_file(os.path.join(folder, "replay_buffer.pkl"), False, "a replay buffer")
+        return load_for_training(
+            ALGOS[self.algo],
+            self.trained_agent,
+            trust_pickle=False,
+            env=env,
+            seed=self.seed,
+            tensorboard_log=self.tensorboard_log,
+            verbose=self.verbose,
+            device=self.device,
+            **hyperparams,
+        )
+
+    def maybe_normalize(self: Any, env: Any, eval_env: bool) -> Any:
+        stats = os.path.join(
+            os.path.dirname(self.trained_agent), str(self.env_name), "vecnormalize.pkl"
+        )
+        refuse_pickle_file(stats, False, "VecNormalize statistics")
+        return original_normalize(self, env, eval_env)
+
+    ExperimentManager._load_pretrained_agent = load_pretrained_agent  # type: ignore[method-assign]
+    ExperimentManager._maybe_normalize = maybe_normalize  # type: ignore[method-assign]
+
+    def restore() -> None:
+        ExperimentManager._load_pretrained_agent = original_load  # type: ignore[method-assign]
+        ExperimentManager._maybe_normalize = original_normalize  # type: ignore[method-assign]
+
+    return restore
 
 
 _CHECKPOINT = re.compile(r"rl_model_(\d+)_steps\.zip$")
@@ -332,5 +401,6 @@ __all__ = [
     "resolve_config",
     "latest_checkpoint",
     "register_with_zoo",
+    "use_safe_pretrained_agent",
     "use_team_vec_env",
 ]
