@@ -38,7 +38,7 @@ def zoo_entry(conf: str, env_id: str) -> dict[str, Any]:
 
     path = resolve_config(conf)
     with open(path) as f:
-        config = yaml.load(f, Loader=yaml.UnsafeLoader)
+        config = yaml.safe_load(f)  # zoo configs use standard tags only (docs/security.md)
     if env_id not in config:
         raise ValueError(f"--env {env_id!r} has no entry in {path}; entries: {sorted(config)}")
     entry = config[env_id]
@@ -99,14 +99,29 @@ def main(argv: list[str] | None = None) -> int:
         restart_with_tuned_allocator()
     parser = build_parser()
     args = parser.parse_args(argv)
-    from sb3_satgraph.training.imitation import ImitationConfig, imitate, read_log
-
     out = Path(args.out)
     if out.suffix != ".zip":
         parser.error(f"--out must name a .zip file, got {args.out!r}")
+    work_dir = Path(args.work_dir) if args.work_dir else out.with_suffix(".imitate")
+    from sb3_satgraph.cli import sigterm_as_ctrl_c
+
+    sigterm_as_ctrl_c()  # `kill` stops the run as Ctrl-C does (the rounds so far are kept)
+    try:
+        return _run(parser, args, out, work_dir)
+    except OSError as error:
+        # A read-only or full --out / --work-dir: one line naming the path.
+        where = error.filename or out
+        parser.exit(2, f"satgraph-imitate: error: cannot write {where} ({error.strerror})\n")
+
+
+def _run(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, out: Path, work_dir: Path
+) -> int:
+    """The run of :func:`main`, whose ``OSError`` it turns into one line."""
+    from sb3_satgraph.training.imitation import ImitationConfig, imitate, read_log
+
     if not out.parent.is_dir() and out.parent != Path(""):
         out.parent.mkdir(parents=True, exist_ok=True)
-    work_dir = Path(args.work_dir) if args.work_dir else out.with_suffix(".imitate")
     try:
         entry = zoo_entry(args.conf_file, args.env)
         config = ImitationConfig(
