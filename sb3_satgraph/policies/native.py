@@ -10,7 +10,7 @@ they run the tall, narrow matrix products (``(N, 64) @ (64, 64)``) with a regist
 kernel. Only the weight gradients stay in PyTorch's BLAS. Acting uses the readouts' forward
 (:func:`readouts_forward`), and PPO's minibatches are assembled from the decoded rollout in
 one call (:func:`assemble`). What this gained, and what was tried: ``docs/design.md``,
-"Native kernels", and ``docs/throughput.md``, "Session 10".
+"Native kernels", and ``docs/benchmarks.md``.
 
 The kernels are used when all of these hold, and the PyTorch path runs otherwise:
 

@@ -111,8 +111,8 @@ class _ConstantInputLinear(th.autograd.Function):
 
     Autograd's own backward of ``F.linear`` forms it as ``g^T x``: a ``(64, N) @ (N, 7)``
     product that MKL runs 5-14x slower than ``x^T g`` for these 7-10 columns on an AMD
-    EPYC (``docs/design.md``, "Session 9"). The forward is ``F.linear`` itself, so the
-    outputs are bit for bit those of the plain layer.
+    EPYC (``docs/design.md``, "An AVX2 machine has other costs"). The forward is
+    ``F.linear`` itself, so the outputs are bit for bit those of the plain layer.
     """
 
     @staticmethod
