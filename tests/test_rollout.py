@@ -192,11 +192,16 @@ def test_rollout_with_a_huge_margin_plays_the_base_planner():
     for _ in range(30):
         state = copy.deepcopy(agent.rng.bit_generator.state)
         valid, costs, base_move = agent.move_costs()
-        assert costs.shape == (len(valid), 3) and np.isfinite(costs).all()
+        assert costs.shape[0] == len(valid) and costs.shape[1] in (1, 3)
+        assert np.isfinite(costs).all()
         differs += int(valid[costs.mean(axis=1).argmin()] != base_move)
         agent.rng.bit_generator.state = state  # act draws the same futures again
         action = agent.act(obs, info)
-        if obs["action_mask"].sum() > 1:
+        best = costs.mean(axis=1).argmin()
+        gain = costs[list(valid).index(base_move)] - costs[best]
+        if obs["action_mask"].sum() > 1 and gain.std() > 0:
+            # Uncertain: the huge margin keeps the base move. (A gain that is the same in
+            # every future is certain, and taken.)
             assert action == base_move
         obs, _, _, _, info = env.step(action)
     assert differs  # the margin mattered: some best move was not the base planner's

@@ -53,12 +53,15 @@ class RolloutAgent(Agent):
         (discounted), as if it stayed as it is.
     margin : float
         Standard errors by which a move must beat the base planner's own move to be taken
-        (0: any lower mean cost).
+        (0: any lower mean cost); with a single future (nothing random to draw) the costs
+        are exact and the lowest wins.
     hidden : str
         The targets not yet discovered (``sat``): ``"expected"`` counts them without
-        drawing them, their expected number (:func:`~sb3_satgraph.world.futures.
-        expected_hidden_targets`) times ``log2 N`` spread over the search map, so that
-        clearing a bit of it saves its share; ``"sampled"`` draws them into each future.
+        drawing them: their expected number (:func:`~sb3_satgraph.world.futures.
+        expected_hidden_targets`) times ``log2 N`` times the chance that one is still
+        undiscovered, from a belief that starts in proportion to the search map and is
+        predicted and missed like a discovered target's; ``"sampled"`` draws them into
+        each future.
     """
 
     name = "rollout"
@@ -111,12 +114,7 @@ class RolloutAgent(Agent):
         valid = np.flatnonzero(world.action_mask())
         search = np.asarray(world.search_entropy)
         sampled = self.hidden == "sampled"
-        hidden_weight = 0.0
-        if not sampled and search.sum() > 0:
-            # A hidden target lies in proportion to the search map (MODEL.md 4): each bit
-            # cleared removes its share of the expected log2 N per hidden target.
-            hidden = expected_hidden_targets(cfg, search, world.n_discovered)
-            hidden_weight = hidden * np.log2(world.graph.num_nodes) / search.sum()
+        hidden = 0.0 if sampled else expected_hidden_targets(cfg, search, world.n_discovered)
         # Nothing random to draw (no target in the futures, a perfect sensor): one future.
         random = world.n_discovered or (sampled and cfg.has_track) or cfg.p_detect < 1.0
         futures = sample_futures(
@@ -157,7 +155,7 @@ class RolloutAgent(Agent):
                 np.tile(walk[i], (copies, 1)),
                 None if detect is None else np.tile(detect[i], (copies, 1)),
             )
-            step_cost = sim.cost(batch, hidden_weight)
+            step_cost = sim.cost(batch, hidden)
             total += weight * step_cost
             weight *= self.discount
         if self.tail and remaining > steps:

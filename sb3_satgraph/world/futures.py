@@ -54,6 +54,12 @@ class FutureBatch:
         ``(B, M)`` bool, slots holding a target in that future (M is the most a future has).
     t : int
         Steps taken in the episode (the same for every future).
+    hidden_belief : numpy.ndarray or None
+        ``(B, N)`` where a target not yet discovered would be, if the futures count such
+        targets in expectation instead of drawing them (``None`` otherwise): predicted and
+        conditioned on every miss like a discovered target's belief (MODEL.md 5).
+    hidden_left : numpy.ndarray or None
+        ``(B,)`` the probability that such a target is still undiscovered.
     """
 
     robots: np.ndarray
@@ -63,6 +69,8 @@ class FutureBatch:
     targets: np.ndarray
     present: np.ndarray
     t: int
+    hidden_belief: np.ndarray | None = None
+    hidden_left: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -85,6 +93,8 @@ class FutureBatch:
             tile(self.targets),
             tile(self.present),
             self.t,
+            None if self.hidden_belief is None else tile(self.hidden_belief),
+            None if self.hidden_left is None else tile(self.hidden_left),
         )
 
 
@@ -195,6 +205,12 @@ def sample_futures(
         for j in range(d):
             targets[:, j] = np.searchsorted(cdf[j], draws[:, j], side="right")
         np.minimum(targets[:, :d], n - 1, out=targets[:, :d])
+    hidden_belief = hidden_left = None
+    if not hidden_targets and config.has_search and config.has_track:
+        total = search_entropy.sum()
+        prior = search_entropy / total if total > 0 else np.full(n, 1.0 / n)
+        hidden_belief = np.tile(prior, (num, 1))
+        hidden_left = np.ones(num)
     hidden = present & ~future_known
     if hidden.any():
         weights = search_entropy if search_entropy.sum() > 0 else np.ones(n)
@@ -209,6 +225,8 @@ def sample_futures(
         targets=targets,
         present=present,
         t=int(t),
+        hidden_belief=hidden_belief,
+        hidden_left=hidden_left,
     )
 
 
@@ -269,6 +287,8 @@ class FutureSimulator:
                 batch.search_entropy = model.diffuse_search_map(
                     batch.search_entropy.T, graph.mean_adjacency, cfg.diffusion_coef
                 ).T
+            if batch.hidden_belief is not None:
+                batch.hidden_belief = model.predict_beliefs(batch.hidden_belief, graph.transition_t)
             if batch.known.any():
                 b, m, n = batch.beliefs.shape
                 batch.beliefs = model.predict_beliefs(
@@ -284,6 +304,11 @@ class FutureSimulator:
         if self.config.p_detect < 1.0:
             covers &= detect_draws < self.config.p_detect
         batch.known |= covers
+        if batch.hidden_belief is not None:
+            batch.hidden_belief, found = model.miss_update(
+                batch.hidden_belief, in_view, self.config.p_detect
+            )
+            batch.hidden_left *= 1.0 - found
         if batch.known.any():
             # Negative information for every known target (rows with no mass in view are
             # unchanged by it), then a detected target's belief is one-hot at its node.
@@ -294,18 +319,19 @@ class FutureSimulator:
             batch.beliefs[f, j] = 0.0
             batch.beliefs[f, j, batch.targets[f, j]] = 1.0
 
-    def cost(self, batch: FutureBatch, search_weight: float = 0.0) -> np.ndarray:
+    def cost(self, batch: FutureBatch, hidden_targets: float = 0.0) -> np.ndarray:
         """``(B,)`` what this step costs each future, the per-step summand of the task's
-        metric: the target entropy of J (MODEL.md 10, undiscovered targets of the batch at
+        metric: the target entropy of J (MODEL.md 10, an undiscovered target at
         ``log2 N``) for ``track`` and ``sat``, the search map's total for ``search``.
 
-        ``search_weight`` adds that many times the search map's total in ``sat``: the
-        expected cost of the targets a batch does not hold (see
-        :class:`~sb3_satgraph.baselines.rollout.RolloutAgent`)."""
+        ``hidden_targets`` is the expected number of targets not yet discovered that the
+        futures do not draw (``hidden_belief``): each adds ``log2 N`` times the
+        probability that it is still undiscovered."""
         if not self.config.has_track:
             return batch.search_entropy.sum(axis=1)
+        num_free = self.graph.num_nodes
         entropies = model.belief_entropy(batch.beliefs)  # (B, M), 0 for unknown rows
-        cost = model.target_entropy(entropies, batch.known, self.graph.num_nodes, batch.present)
-        if search_weight and self.config.has_search:
-            cost = cost + search_weight * batch.search_entropy.sum(axis=1)
+        cost = model.target_entropy(entropies, batch.known, num_free, batch.present)
+        if hidden_targets and batch.hidden_left is not None:
+            cost = cost + hidden_targets * np.log2(num_free) * batch.hidden_left
         return cost
