@@ -90,6 +90,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--policy-kwargs", nargs="*", default=[], metavar="KEY:VALUE", help="policy options"
     )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes labelling a round's chunks side by side; same labels for any number (1)",
+    )
     parser.add_argument("--no-progress", action="store_true")
     return parser
 
@@ -145,7 +151,9 @@ def _run(
         from sb3_satgraph.evaluation.agents import check_agent
 
         check_agent(config.expert)
-        model = imitate(config, work_dir, progress=not args.no_progress)
+        if args.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {args.workers}")
+        model = imitate(config, work_dir, progress=not args.no_progress, workers=args.workers)
     except ValueError as error:
         parser.exit(2, f"satgraph-imitate: error: {error}\n")
     except KeyboardInterrupt:
