@@ -1,19 +1,23 @@
 """A non-myopic planner: every move scored by futures played forward with a base planner.
 
 The rollout algorithm (Bertsekas) over the robot's belief. For each valid move, the same
-``samples`` futures, drawn from what the robot knows (its beliefs, its search map and a
-posterior over the targets it has not found, :func:`~sb3_satgraph.world.futures.
-sample_futures`), are played ``horizon`` steps: the move first, then the base planner
-(greedy) in every future. Each step costs what the task's metric counts (the target
-entropy of J, undiscovered targets at ``log2 N``; the search map's total in ``search``),
-discounted; the state reached at the horizon is charged for the rest of the episode as if
-it stayed as it is (``tail``), a value at the horizon that makes a target found before it
-worth its saving over the whole remaining episode. The move with the lowest expected cost
-is taken; the base planner's own move wins unless another is better by more than
-``margin`` standard errors of the paired difference.
+``samples`` futures, drawn from what the robot knows (:func:`~sb3_satgraph.world.futures.
+sample_futures`: discovered targets from their beliefs; the undiscovered ones counted in
+expectation, ``hidden``), are played ``horizon`` steps: the move first, then the base
+planner (greedy, :func:`~sb3_satgraph.baselines.greedy.greedy_moves`) in every future at
+once. Each step costs what the task's metric counts (the target entropy of J, an
+undiscovered target at ``log2 N``; the search map's total in ``search``), discounted. The
+move with the lowest expected cost is taken; the base planner's own move wins unless
+another is better by more than ``margin`` standard errors of the paired difference.
+
+``tail`` charges the state reached at the horizon for the rest of the episode as if it
+stayed as it is. It is off by default: it values tracking the discovered targets over the
+whole episode but finding new ones only within the horizon, and on development seeds it
+made the planner search too little (docs/design.md, "The rollout planner").
 
 It reads only :class:`~sb3_satgraph.world.knowledge.RobotKnowledge` (no true targets);
 its draws come from the agent's own generator, so an episode is reproducible for a seed.
+One robot only.
 """
 
 from __future__ import annotations
@@ -68,10 +72,10 @@ class RolloutAgent(Agent):
 
     def __init__(
         self,
-        samples: int = 8,
+        samples: int = 4,
         horizon: int = 30,
         discount: float = 0.98,
-        tail: bool = True,
+        tail: bool = False,
         margin: float = 0.0,
         hidden: str = "expected",
     ) -> None:
