@@ -150,6 +150,8 @@ def test_sigterm_is_ctrl_c():
 
 
 def test_train_interrupted_during_learning_exits_130(tmp_path, monkeypatch, capsys):
+    import argparse
+
     import rl_zoo3.train
     from rl_zoo3.exp_manager import ExperimentManager
 
@@ -164,17 +166,19 @@ def test_train_interrupted_during_learning_exits_130(tmp_path, monkeypatch, caps
             raise KeyboardInterrupt  # rl-zoo's learn catches it and saves the model
 
     def fake_train() -> None:
-        manager = ExperimentManager.__new__(ExperimentManager)
-        manager.save_path = str(tmp_path)
+        # rl-zoo's train(), reduced to building the manager by its module-level name.
+        manager = rl_zoo3.train.ExperimentManager(
+            argparse.Namespace(), "ppo", "SATGraph-SAT-v0", str(tmp_path)
+        )
         manager.setup_experiment()  # rl-zoo's setup, stubbed below
-        manager.log_interval, manager.callbacks, manager.algo = -1, [], "ppo"
         manager.n_timesteps = 10
-        ExperimentManager.learn(manager, Model())
+        manager.learn(Model())
 
     monkeypatch.setattr(ExperimentManager, "setup_experiment", lambda self: None)
     monkeypatch.setattr(rl_zoo3.train, "train", fake_train)
     assert _exit_code(train.main, ["--env", "SATGraph-SAT-v0"]) == 130
     assert "interrupted at step 42" in capsys.readouterr().err
+    assert rl_zoo3.train.ExperimentManager is ExperimentManager  # put back
 
 
 def test_workers_die_with_their_parent_killed_with_sigkill(tmp_path):

@@ -232,12 +232,17 @@ def test_satgraph_enjoy_points_a_team_to_satgraph_eval(tmp_path):
     assert done.returncode == 2 and "satgraph-eval" in done.stderr
 
 
-def test_rl_zoo_builds_team_vec_envs_and_team_trials_only_for_team_ids():
+def test_rl_zoo_builds_team_vec_envs_and_team_trials_only_for_team_ids(tmp_path):
+    import argparse
+
+    import optuna
     from rl_zoo3 import hyperparams_opt
     from rl_zoo3.exp_manager import ExperimentManager
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
     from sb3_satgraph.training import register_with_zoo
-    from sb3_satgraph.training.zoo import use_team_vec_env
+    from sb3_satgraph.training.experiment import SATGraphExperimentManager
+    from sb3_satgraph.training.zoo import TEAM_COLUMN_ATTR
 
     register_with_zoo()
     trial = dict(
@@ -253,23 +258,26 @@ def test_rl_zoo_builds_team_vec_envs_and_team_trials_only_for_team_ids():
         gnn="hetero",
         hidden_dim=32,
     )
-    use_team_vec_env("SATGraph-SAT-v0")()  # not a team: nothing changes
+
+    def manager(env_id: str, vec_env: str = "dummy") -> SATGraphExperimentManager:
+        return SATGraphExperimentManager(
+            argparse.Namespace(), "ppo", env_id, str(tmp_path), vec_env_type=vec_env
+        )
+
+    assert manager("SATGraph-SAT-v0").vec_env_class is DummyVecEnv  # not a team
+    assert manager("SATGraph-Team-v0").vec_env_class is TeamVecEnv
+    # rl-zoo's own class and tables are left as they are.
     assert ExperimentManager.default_vec_env_cls is None
-    restore = use_team_vec_env("SATGraph-Team-v0")
-    try:
-        assert ExperimentManager.default_vec_env_cls is TeamVecEnv
-        converted = hyperparams_opt.HYPERPARAMS_CONVERTER["ppo"](dict(trial))
-        assert converted["policy_kwargs"] == {
-            "gnn": "hetero",
-            "hidden_dim": 32,
-            "team_column": True,
-        }
-    finally:
-        restore()
-    assert ExperimentManager.default_vec_env_cls is None
-    assert (
-        "team_column"
-        not in hyperparams_opt.HYPERPARAMS_CONVERTER["ppo"](dict(trial))["policy_kwargs"]
-    )
+    converted = hyperparams_opt.HYPERPARAMS_CONVERTER["ppo"](dict(trial))
+    assert "team_column" not in converted["policy_kwargs"]
+    # A team trial (the manager's objective sets the attribute) samples team_column.
+    sampler = hyperparams_opt.HYPERPARAMS_SAMPLER["ppo"]
+    study = optuna.create_study()
+    for team in (False, True):
+        ask = study.ask()
+        if team:
+            ask.set_user_attr(TEAM_COLUMN_ATTR, True)
+        sampled = sampler(ask, 1, 1, {})
+        assert sampled["policy_kwargs"].get("team_column", False) is team
     with pytest.raises(ValueError, match="--vec-env subproc"):
-        use_team_vec_env("SATGraph-Team-v0", "subproc")
+        manager("SATGraph-Team-v0", "subproc")

@@ -122,7 +122,7 @@ SATGraph-SAT-v0:
 SATGraph-Team-v0:
   # A team of robots (MODEL.md 11): SATGraph-SAT-v0 with num_robots robots (2 by default;
   # --env-kwargs num_robots:4). One policy shared by every robot: satgraph-train builds
-  # the envs as a TeamVecEnv, one slot per robot (sb3_satgraph.training.use_team_vec_env),
+  # the envs as a TeamVecEnv, one slot per robot (SATGraphExperimentManager),
   # so n_envs counts team envs, a rollout holds n_envs x num_robots x n_steps samples (8000
   # with two robots, as for one robot above) and n_timesteps counts samples (robot steps).
   # team_column: the policy reads the 7th node column, the other robots on each node.

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import inspect
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -40,13 +39,10 @@ import yaml
 from sb3_satgraph.cli import restart_with_tuned_allocator, sigterm_as_ctrl_c
 from sb3_satgraph.training.zoo import (
     check_resume_env,
-    continue_step_count,
     default_config,
     latest_checkpoint,
     register_with_zoo,
     resolve_config,
-    use_safe_pretrained_agent,
-    use_team_vec_env,
 )
 
 PROG = "satgraph-train"
@@ -171,7 +167,11 @@ def check_hyperparams(argv: list[str]) -> None:
 
 
 def build_zoo_argv(argv: list[str]) -> list[str]:
-    """rl-zoo's command line for ours: default config, and ``--resume`` resolved."""
+    """rl-zoo's command line for ours: default config, and ``--resume`` resolved.
+
+    ``--resume`` becomes ``-i <checkpoint> -n <steps still to do>``; the step count going
+    on from the checkpoint's is the experiment manager's part (``continue_step_count``).
+    """
     argv = list(argv)
     resume = _resume_folder(argv)
     argv = _drop_option(argv, "--resume")
@@ -201,7 +201,6 @@ def build_zoo_argv(argv: list[str]) -> list[str]:
         argv = _drop_option(argv, "-n", "--n-timesteps", "-i", "--trained-agent")
         argv += ["-i", str(checkpoint), "-n", str(remaining)]
         print(f"resuming {checkpoint} at step {done}: {remaining} steps to go")
-        continue_step_count()
     return argv
 
 
@@ -237,60 +236,12 @@ def check_storage(argv: list[str]) -> None:
         ) from None
 
 
-def _watch_zoo(state: dict[str, Any]) -> Callable[[], None]:
-    """Note in ``state`` when rl-zoo's setup is done and whether training was interrupted.
-
-    Errors before the model exists (options, env kwargs, hyperparameters the algorithm
-    rejects) are the user's; after it, they are not turned into one-line errors. rl-zoo
-    catches Ctrl-C during ``learn`` and saves the model; the note makes ``main`` say how
-    to resume. Returns the function that puts rl-zoo's methods back.
-    """
-    from rl_zoo3.exp_manager import ExperimentManager
-
-    setup, learn = ExperimentManager.setup_experiment, ExperimentManager.learn
-
-    def setup_experiment(self: Any) -> Any:
-        result = setup(self)
-        state["setup_done"], state["save_path"] = True, self.save_path
-        return result
-
-    def learn_noting(self: Any, model: Any) -> None:
-        algo = type(model)
-        plain = algo.learn
-
-        def learn_on(agent: Any, *args: Any, **kwargs: Any) -> Any:
-            try:
-                return plain(agent, *args, **kwargs)
-            except KeyboardInterrupt:
-                state["interrupted_at"] = agent.num_timesteps
-                raise
-
-        algo.learn = learn_on
-        try:
-            return learn(self, model)
-        finally:
-            algo.learn = plain
-
-    ExperimentManager.setup_experiment = setup_experiment
-    ExperimentManager.learn = learn_noting
-
-    def restore() -> None:
-        ExperimentManager.setup_experiment, ExperimentManager.learn = setup, learn
-
-    return restore
-
-
-def _resume_hint(state: dict[str, Any]) -> str:
-    folder = state.get("save_path")
+def _resume_hint(folder: str | None) -> str:
     where = folder if folder else "<run folder, e.g. logs/ppo/SATGraph-SAT-v0_1>"
     return (
         f"to continue, run the same command with --resume {where} (it resumes from the "
         "newest rl_model_<steps>_steps.zip checkpoint, written with --save-freq)"
     )
-
-
-def _nothing() -> None:
-    pass
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -300,45 +251,40 @@ def main(argv: list[str] | None = None) -> None:
     # Ours, not rl-zoo's: taken out before rl-zoo parses the command line.
     trust_pickle = "--trust-pickle" in argv
     argv = [arg for arg in argv if arg != "--trust-pickle"]
-    state: dict[str, Any] = {"setup_done": False}
-    restore: Callable[[], None] = _nothing
-    restore_vec_env: Callable[[], None] = _nothing
-    restore_loader: Callable[[], None] = _nothing
+    # The experiment manager rl-zoo builds (none if it fails before building one).
+    managers: list[Any] = []
     restore_sigterm = sigterm_as_ctrl_c()
     try:
+        resume = _resume_folder(argv) is not None
         zoo_argv = build_zoo_argv(argv)
         register_with_zoo()
         check_hyperparams(zoo_argv)
         check_storage(zoo_argv)
-        restore_loader = use_safe_pretrained_agent(trust_pickle)
-        # A team id: every robot is one slot of the VecEnv rl-zoo builds (shared policy).
-        restore_vec_env = use_team_vec_env(
-            _option(zoo_argv, "--env"), _option(zoo_argv, "--vec-env")
-        )
-        from rl_zoo3.train import train
+        from sb3_satgraph.training.experiment import run_zoo_train
 
-        restore = _watch_zoo(state)
-        sys.argv = [PROG, *zoo_argv]
-        train()
+        run_zoo_train(
+            zoo_argv, PROG, managers, trust_pickle=trust_pickle, continue_step_count=resume
+        )
     except KeyboardInterrupt:
-        print(f"\n{PROG}: interrupted; {_resume_hint(state)}", file=sys.stderr)
+        # The run folder exists once setup is done (rl-zoo creates it there).
+        done = bool(managers) and managers[-1].setup_done
+        save_path = managers[-1].save_path if done else None
+        print(f"\n{PROG}: interrupted; {_resume_hint(save_path)}", file=sys.stderr)
         sys.exit(130)
     except (ValueError, KeyError, TypeError, AssertionError, NameError, SyntaxError) as error:
-        if state["setup_done"]:
+        if managers and managers[-1].setup_done:
             raise  # during training: not a mistake in the command line
         message = str(error).strip().splitlines()
         print(f"{PROG}: error: {message[0] if message else type(error).__name__}", file=sys.stderr)
         sys.exit(2)
     finally:
-        restore()
-        restore_vec_env()
-        restore_loader()
         restore_sigterm()
-    if "interrupted_at" in state:
+    if managers and managers[-1].interrupted_at is not None:
         # rl-zoo caught the Ctrl-C and saved the model; the run still did not finish.
+        manager = managers[-1]
         print(
-            f"{PROG}: interrupted at step {state['interrupted_at']}; the model so far is "
-            f"saved in {state['save_path']}; {_resume_hint(state)}",
+            f"{PROG}: interrupted at step {manager.interrupted_at}; the model so far is "
+            f"saved in {manager.save_path}; {_resume_hint(manager.save_path)}",
             file=sys.stderr,
         )
         sys.exit(130)

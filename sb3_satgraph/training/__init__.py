@@ -1,4 +1,9 @@
-"""Training glue: rl-zoo3 registration, callbacks and checkpoint resumption."""
+"""Training glue: rl-zoo3 registration, callbacks and checkpoint resumption.
+
+The rl-zoo3 experiment manager of ``satgraph-train``
+(:mod:`sb3_satgraph.training.experiment`) is not imported here: it imports rl-zoo3 and
+Optuna at the top.
+"""
 
 from sb3_satgraph.training.callbacks import EpisodeInfoCallback
 from sb3_satgraph.training.zoo import (
@@ -6,7 +11,6 @@ from sb3_satgraph.training.zoo import (
     default_config,
     latest_checkpoint,
     register_with_zoo,
-    use_team_vec_env,
 )
 
 __all__ = [
@@ -15,5 +19,4 @@ __all__ = [
     "default_config",
     "latest_checkpoint",
     "register_with_zoo",
-    "use_team_vec_env",
 ]
