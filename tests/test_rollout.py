@@ -271,3 +271,45 @@ def test_rollout_in_the_harness_with_workers(tmp_path):
         one.episodes.sort_values(cols[:2])["jbar"], two.episodes.sort_values(cols[:2])["jbar"]
     )
     assert set(one.episodes["agent"]) == {"greedy", spec}
+
+
+def test_rollout_over_one_goal_is_greedy(rng):
+    # With greedy's best goal the only candidate, the planner walks where greedy walks.
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=3, max_steps=40)
+    obs, info = env.reset(seed=8)
+    agent = RolloutAgent(samples=2, horizon=6, goals=1)
+    agent.reset(env, 0)
+    for _ in range(30):
+        allowed = set()
+        for s in range(12):
+            greedy = GreedyAgent()
+            greedy.reset(env, s)
+            allowed.add(greedy.act(obs, info))
+        action = agent.act(obs, info)
+        if obs["action_mask"].sum() > 1:
+            assert action in allowed
+        obs, _, _, _, info = env.step(action)
+
+
+def test_rollout_over_goals_is_reproducible_and_valid():
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=(1, 6), max_steps=40)
+
+    def play():
+        obs, info = env.reset(seed=12)
+        agent = make_baseline("rollout:goals=3:horizon=12:samples=3")
+        agent.reset(env, 4)
+        actions = []
+        for _ in range(40):
+            actions.append(agent.act(obs, info))
+            assert obs["action_mask"][actions[-1]]
+            obs, _, terminated, truncated, info = env.step(actions[-1])
+            if terminated or truncated:
+                break
+        return actions
+
+    assert play() == play()
+
+
+def test_rollout_goals_option_is_checked():
+    with pytest.raises(ValueError, match="goals must be"):
+        make_baseline("rollout:goals=-1")

@@ -9,6 +9,7 @@ import numpy as np
 from sb3_satgraph.baselines.base import Agent
 from sb3_satgraph.world import model
 from sb3_satgraph.world.futures import FutureBatch, FutureSimulator
+from sb3_satgraph.world.graph import LatticeGraph
 
 
 def viewpoint_gains(world, w_search: float = 1.0, w_track: float = 1.0) -> np.ndarray:
@@ -80,6 +81,49 @@ class GreedyAgent(Agent):
         )
 
 
+def greedy_scores(
+    batch: FutureBatch,
+    simulator: FutureSimulator,
+    search_weight: float = 1.0,
+    track_weight: float = 1.0,
+) -> np.ndarray:
+    """``(B, N)`` the greedy planner's score of every node as a goal, in every future:
+    its viewpoint gain over its hop distance, ``-inf`` at the robot's node and where it
+    cannot be reached (:class:`GreedyAgent`'s rule)."""
+    cfg, graph = simulator.config, simulator.graph
+    fov = simulator.fov_matrix
+    b, m, n = batch.beliefs.shape
+    gains = np.zeros((b, n))
+    if cfg.has_search and search_weight:
+        gains += search_weight * (fov @ batch.search_entropy.T).T
+    if cfg.has_track and track_weight and batch.known.any():
+        rows = np.flatnonzero(batch.known.reshape(-1))
+        beliefs = batch.beliefs.reshape(b * m, n)[rows]
+        after = model.expected_entropy_after_sensing(beliefs, fov, cfg.p_detect)  # (N, R)
+        track = np.zeros((n, b * m))
+        track[:, rows] = model.belief_entropy(beliefs)[None, :] - after
+        gains += track_weight * track.reshape(n, b, m).sum(axis=2).T
+    hops = graph.hop_distances[batch.robots]  # (B, N)
+    return np.where(hops > 0, gains / np.maximum(hops, 1), -np.inf)
+
+
+def moves_towards(
+    graph: LatticeGraph, robots: np.ndarray, goals: np.ndarray, tie_draws: np.ndarray
+) -> np.ndarray:
+    """``(B,)`` first moves of shortest paths from ``robots`` to ``goals`` (a random valid
+    move where the goal is the robot's node or out of reach), ties broken by
+    ``tie_draws`` ``(B, 4)``."""
+    neighbors = graph.neighbors[robots]  # (B, 4)
+    valid = neighbors >= 0
+    hops = graph.hop_distances
+    to_goal = hops[np.maximum(neighbors, 0), goals[:, None]]
+    closer = valid & (to_goal == hops[robots, goals][:, None] - 1)
+    lost = ~closer.any(axis=1)
+    closer[lost] = valid[lost]
+    # The highest draw among the allowed moves: a uniform choice among them.
+    return np.where(closer, tie_draws + 1.0, 0.0).argmax(axis=1)
+
+
 def greedy_moves(
     batch: FutureBatch,
     simulator: FutureSimulator,
@@ -90,10 +134,10 @@ def greedy_moves(
     """The greedy planner's move in every future of ``batch`` at once.
 
     The same rule as :class:`GreedyAgent` for one robot (the goal maximising
-    ``gain / hops``, then a first move along a shortest path towards it) on arrays of
-    futures, for planners that play greedy forward in simulation. Ties between goals go
-    to the lowest node index; ties between first moves, and the random move when nothing
-    is left to gain, are broken by ``tie_draws``.
+    ``gain / hops``, :func:`greedy_scores`, then a first move along a shortest path
+    towards it) on arrays of futures, for planners that play greedy forward in
+    simulation. Ties between goals go to the lowest node index; ties between first moves,
+    and the random move when nothing is left to gain, are broken by ``tie_draws``.
 
     Parameters
     ----------
@@ -111,27 +155,8 @@ def greedy_moves(
     numpy.ndarray
         ``(B,)`` int64 moves.
     """
-    cfg, graph = simulator.config, simulator.graph
-    fov = simulator.fov_matrix
-    b, m, n = batch.beliefs.shape
-    gains = np.zeros((b, n))
-    if cfg.has_search and search_weight:
-        gains += search_weight * (fov @ batch.search_entropy.T).T
-    if cfg.has_track and track_weight and batch.known.any():
-        rows = np.flatnonzero(batch.known.reshape(-1))
-        beliefs = batch.beliefs.reshape(b * m, n)[rows]
-        after = model.expected_entropy_after_sensing(beliefs, fov, cfg.p_detect)  # (N, R)
-        track = np.zeros((n, b * m))
-        track[:, rows] = model.belief_entropy(beliefs)[None, :] - after
-        gains += track_weight * track.reshape(n, b, m).sum(axis=2).T
-    hops = graph.hop_distances[batch.robots]  # (B, N)
-    score = np.where(hops > 0, gains / np.maximum(hops, 1), -np.inf)
-    goal = score.argmax(axis=1)
-    neighbors = graph.neighbors[batch.robots]  # (B, 4)
-    valid = neighbors >= 0
-    to_goal = graph.hop_distances[np.maximum(neighbors, 0), goal[:, None]]
-    closer = valid & (to_goal == np.take_along_axis(hops, goal[:, None], axis=1) - 1)
-    stuck = score.max(axis=1) <= 0.0
-    closer[stuck] = valid[stuck]
-    # The highest draw among the allowed moves: a uniform choice among them.
-    return np.where(closer, tie_draws + 1.0, 0.0).argmax(axis=1)
+    score = greedy_scores(batch, simulator, search_weight, track_weight)
+    goals = score.argmax(axis=1)
+    # Nothing left to gain: a random valid move (the goal is then the robot's own node).
+    goals = np.where(score.max(axis=1) > 0.0, goals, batch.robots)
+    return moves_towards(simulator.graph, batch.robots, goals, tie_draws)

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from sb3_satgraph.baselines.base import Agent
-from sb3_satgraph.baselines.greedy import greedy_moves
+from sb3_satgraph.baselines.greedy import greedy_moves, greedy_scores, moves_towards
 from sb3_satgraph.world.futures import (
     FutureSimulator,
     expected_hidden_targets,
@@ -66,6 +66,12 @@ class RolloutAgent(Agent):
         undiscovered, from a belief that starts in proportion to the search map and is
         predicted and missed like a discovered target's; ``"sampled"`` draws them into
         each future.
+    goals : int
+        0 scores the valid moves (each followed by greedy). G > 0 scores the G best
+        goals of the greedy rule instead: each future walks to the goal, then plays
+        greedy; the robot takes a first step towards the best. Greedy's choice of goal
+        by gain per hop is where it is myopic, and a goal commits a whole stretch of
+        steps, where a single move is often undone by greedy's next choice.
     """
 
     name = "rollout"
@@ -78,7 +84,11 @@ class RolloutAgent(Agent):
         tail: bool = False,
         margin: float = 0.0,
         hidden: str = "expected",
+        goals: int = 0,
     ) -> None:
+        if isinstance(goals, bool) or not isinstance(goals, (int, np.integer)) or goals < 0:
+            raise ValueError(f"goals must be an int >= 0 (0: score moves), got {goals!r}")
+        self.goals = int(goals)
         if hidden not in HIDDEN:
             raise ValueError(f"hidden must be one of {', '.join(HIDDEN)}, got {hidden!r}")
         self.hidden = hidden
@@ -109,13 +119,14 @@ class RolloutAgent(Agent):
             self._simulator = FutureSimulator(world.config, world.graph, world.fov_dense)
 
     def move_costs(self) -> tuple[np.ndarray, np.ndarray, int]:
-        """The valid moves, their ``(moves, samples)`` costs and the base planner's move.
+        """The candidates, their ``(candidates, samples)`` costs and the base planner's.
 
-        Lower is better; row i is ``valid[i]``'s cost in each sampled future.
+        Candidates are the valid moves (``goals=0``) or the ``goals`` best goals of the
+        greedy rule (nodes). Lower is better; row i is candidate i's cost in each sampled
+        future.
         """
         world, sim = self.world, self._simulator
         cfg = world.config
-        valid = np.flatnonzero(world.action_mask())
         search = np.asarray(world.search_entropy)
         sampled = self.hidden == "sampled"
         hidden = 0.0 if sampled else expected_hidden_targets(cfg, search, world.n_discovered)
@@ -137,28 +148,48 @@ class RolloutAgent(Agent):
         remaining = max(cfg.max_steps - world.t, 1)
         steps = min(self.horizon, remaining)
         rng = self.rng
-        # Every draw is made per future and shared by all first moves.
+        # Every draw is made per future and shared by all candidates.
         walk = rng.integers(5, size=(steps, samples, slots))
         ties = rng.random((steps, samples, 4))
         detect = rng.random((steps, samples, slots)) if cfg.p_detect < 1.0 else None
+        self._first_ties = ties[0, 0]
 
-        base_move = int(greedy_moves(futures, sim, ties[0])[0])
-        batch = futures.repeat(len(valid))
-        copies = len(valid)
+        if self.goals:
+            # The greedy rule's best goals, best first (ties: lowest node, as greedy's).
+            score = greedy_scores(futures, sim)[0]
+            order = np.argsort(-score, kind="stable")
+            candidates = order[np.isfinite(score[order])][: self.goals]
+            if not len(candidates):
+                candidates = np.array([world.robot])
+            base = int(candidates[0])
+        else:
+            candidates = np.flatnonzero(world.action_mask())
+            base = int(greedy_moves(futures, sim, ties[0])[0])
+        copies = len(candidates)
+        batch = futures.repeat(copies)
+        goal_rows = np.repeat(candidates, samples)
+        heading = np.ones(batch.size, dtype=bool)
         total = np.zeros(batch.size)
         weight = 1.0
         step_cost = np.zeros(batch.size)
         for i in range(steps):
-            if i == 0:
-                moves = np.repeat(valid, samples)
+            step_ties = np.tile(ties[i], (copies, 1))
+            if self.goals:
+                # Walk to the candidate goal, then play greedy.
+                moves = moves_towards(sim.graph, batch.robots, goal_rows, step_ties)
+                if not heading.all():
+                    moves[~heading] = greedy_moves(batch, sim, step_ties)[~heading]
+            elif i == 0:
+                moves = goal_rows.copy()
             else:
-                moves = greedy_moves(batch, sim, np.tile(ties[i], (copies, 1)))
+                moves = greedy_moves(batch, sim, step_ties)
             sim.step(
                 batch,
                 moves,
                 np.tile(walk[i], (copies, 1)),
                 None if detect is None else np.tile(detect[i], (copies, 1)),
             )
+            heading &= batch.robots != goal_rows
             step_cost = sim.cost(batch, hidden)
             total += weight * step_cost
             weight *= self.discount
@@ -169,22 +200,27 @@ class RolloutAgent(Agent):
             else:
                 tail = float(rest)
             total += tail * step_cost
-        return valid, total.reshape(copies, samples), base_move
+        return candidates, total.reshape(copies, samples), base
 
     def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
-        if self.world.action_mask().sum() <= 1:
+        world = self.world
+        if world.action_mask().sum() <= 1:
             return self._random_valid_move()  # nothing to choose
-        valid, costs, base_move = self.move_costs()
+        candidates, costs, base_choice = self.move_costs()
         mean = costs.mean(axis=1)
         best = int(np.flatnonzero(mean <= mean.min() + 1e-9)[0])
-        base = np.flatnonzero(valid == base_move)
-        if not len(base) or best == base[0]:
-            return int(valid[best])
-        gain = costs[base[0]] - costs[best]  # paired over the same futures
-        spread = gain.std(ddof=1) / np.sqrt(len(gain)) if len(gain) > 1 else 0.0
-        if gain.mean() > self.margin * spread + 1e-9:
-            return int(valid[best])
-        return int(base_move)
+        choice = int(candidates[best])
+        base = np.flatnonzero(candidates == base_choice)
+        if len(base) and best != base[0]:
+            gain = costs[base[0]] - costs[best]  # paired over the same futures
+            spread = gain.std(ddof=1) / np.sqrt(len(gain)) if len(gain) > 1 else 0.0
+            if not gain.mean() > self.margin * spread + 1e-9:
+                choice = base_choice
+        if not self.goals:
+            return choice
+        # The first step towards the chosen goal, with the draw its futures made.
+        robot = np.array([world.robot])
+        return int(moves_towards(world.graph, robot, np.array([choice]), self._first_ties[None])[0])
 
 
 def parse_options(text: str) -> dict[str, Any]:
