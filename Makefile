@@ -43,6 +43,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_policy.py
 	$(BIN)/python benchmarks/bench_cores.py
 	$(BIN)/python benchmarks/bench_baselines.py
+	$(BIN)/python benchmarks/bench_planners.py --episodes 5
 	$(BIN)/python benchmarks/bench_eval.py
 
 lint: $(STAMP)

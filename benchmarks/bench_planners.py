@@ -6,7 +6,8 @@ observation (a learned policy decides one robot at a time here, without the harn
 lockstep batches), measured over the first ``--timed`` episodes.
 
 Run: ``python benchmarks/bench_planners.py [--scenario heldout-sat] [--episodes 30]``
-(``make bench`` runs it with a few episodes).
+(``make bench`` runs it with a few episodes; ``--out`` keeps the episodes, so adding
+an agent to a finished run plays only that agent's).
 """
 
 from __future__ import annotations
@@ -55,9 +56,13 @@ def main() -> None:
     parser.add_argument("--timed-steps", type=int, default=200, help="steps timed per episode")
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--reference", default="greedy", help="paired against this agent")
+    parser.add_argument(
+        "--out", help="keep the episodes here (a rerun reuses those already played)"
+    )
     args = parser.parse_args()
     agents = args.agents.split(",")
-    with tempfile.TemporaryDirectory() as out:
+    with tempfile.TemporaryDirectory() as scratch:
+        out = args.out or scratch
         start = time.perf_counter()
         result = evaluate(
             args.scenario,
