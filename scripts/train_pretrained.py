@@ -58,6 +58,9 @@ def main() -> None:
     parser.add_argument("--steps-per-round", type=int, default=8000, help="imitation states")
     parser.add_argument("--imitation-epochs", type=int, default=4, help="passes per round")
     parser.add_argument(
+        "--imitation-workers", type=int, default=1, help="processes labelling (satgraph-imitate)"
+    )
+    parser.add_argument(
         "--select-episodes",
         type=int,
         default=60,
@@ -146,6 +149,8 @@ def main() -> None:
             str(args.seed),
             "--out",
             str(cloned),
+            "--workers",
+            str(args.imitation_workers),
         ]
         if reward_kwargs:
             imitate += ["--env-kwargs"] + [f"{k}:{v!r}" for k, v in reward_kwargs.items()]
