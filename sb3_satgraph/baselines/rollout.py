@@ -177,8 +177,9 @@ class RolloutAgent(Agent):
             if self.goals:
                 # Walk to the candidate goal, then play greedy.
                 moves = moves_towards(sim.graph, batch.robots, goal_rows, step_ties)
-                if not heading.all():
-                    moves[~heading] = greedy_moves(batch, sim, step_ties)[~heading]
+                arrived = np.flatnonzero(~heading)
+                if len(arrived):
+                    moves[arrived] = greedy_moves(batch.take(arrived), sim, step_ties[arrived])
             elif i == 0:
                 moves = goal_rows.copy()
             else:

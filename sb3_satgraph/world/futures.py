@@ -77,6 +77,24 @@ class FutureBatch:
         """B, the number of futures."""
         return len(self.robots)
 
+    def take(self, rows: np.ndarray) -> FutureBatch:
+        """The futures ``rows`` (copies), e.g. to plan only those that need it."""
+
+        def pick(array: np.ndarray | None) -> np.ndarray | None:
+            return None if array is None else array[rows]
+
+        return FutureBatch(
+            pick(self.robots),
+            pick(self.search_entropy),
+            pick(self.beliefs),
+            pick(self.known),
+            pick(self.targets),
+            pick(self.present),
+            self.t,
+            pick(self.hidden_belief),
+            pick(self.hidden_left),
+        )
+
     def repeat(self, times: int) -> FutureBatch:
         """``times`` copies of the whole batch, one after the other (copy ``c`` of future
         ``k`` is row ``c * B + k``), so each copy can try another first move on the same
@@ -310,11 +328,15 @@ class FutureSimulator:
             )
             batch.hidden_left *= 1.0 - found
         if batch.known.any():
-            # Negative information for every known target (rows with no mass in view are
-            # unchanged by it), then a detected target's belief is one-hot at its node.
-            batch.beliefs = model.miss_update(
-                batch.beliefs, in_view[:, None, :], self.config.p_detect
-            )[0]
+            # As update_beliefs: negative information for the known targets not detected
+            # with mass in view (the only rows it changes), then a detected target's
+            # belief is one-hot at its node.
+            mass = np.einsum("bmn,bn->bm", batch.beliefs, in_view)
+            f, j = np.nonzero(batch.known & ~covers & (mass > 0.0))
+            if len(f):
+                batch.beliefs[f, j] = model.miss_update(
+                    batch.beliefs[f, j], in_view[f], self.config.p_detect
+                )[0]
             f, j = np.nonzero(covers)
             batch.beliefs[f, j] = 0.0
             batch.beliefs[f, j, batch.targets[f, j]] = 1.0
