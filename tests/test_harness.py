@@ -146,3 +146,24 @@ def test_batched_runner_rejects_mismatched_input():
         run_episodes_batched([env], lambda obs: np.zeros(1, int), [1, 2])
     with pytest.raises(ValueError, match="distinct"):
         run_episodes_batched([env, env], lambda obs: np.zeros(2, int), [1, 2])
+
+
+def test_entropy_decrease_at_step_100_reads_the_step_table(tmp_path):
+    # 7x7 pure search ends early (terminated); 9x9 with 150 steps runs past step 100.
+    for size, steps in ((7, 150), (9, 150)):
+        result = evaluate(
+            "search-11",
+            agents=["random"],
+            episodes=2,
+            overrides=dict(grid_size=size, max_steps=steps, obstacles="empty"),
+            out=tmp_path / str(size),
+            workers=1,
+            progress=False,
+            make_plots=False,
+        )
+        for _, row in result.episodes.iterrows():
+            trace = result.steps[(result.steps["episode"] == row["episode"])]
+            at = trace[trace["step"] <= 100].sort_values("step")["entropy_decrease"].iloc[-1]
+            assert row["entropy_decrease_100"] == pytest.approx(at)
+            if row["steps"] < 100:
+                assert row["entropy_decrease_100"] == pytest.approx(row["entropy_decrease"])

@@ -13,6 +13,7 @@ from sb3_satgraph.evaluation.recorder import EpisodeResult
 SUMMARY_METRICS = {
     "jbar": "J-bar",
     "entropy_decrease": "entropy decrease rate (end)",
+    "entropy_decrease_100": "entropy decrease rate (step 100)",
     "discovered": "fraction discovered (end)",
     "all_discovered": "all discovered (fraction of episodes)",
     "all_discovered_step": "step all discovered (those episodes)",
@@ -20,6 +21,10 @@ SUMMARY_METRICS = {
     "return": "return",
     **{c: f"{c.replace('_', ' ')} (fraction)" for c in metrics.CATEGORIES},
 }
+
+
+#: The step of the early search metric (the thesis reads its search curves at step 100).
+EARLY_STEP = 100
 
 
 def step_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
@@ -63,6 +68,10 @@ def episode_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
                 "jbar": r.jbar if r.num_targets else np.nan,
                 "entropy_decrease": metrics.entropy_decrease_rate(
                     r.search_entropy[-1:], r.initial_search_entropy
+                )[0],
+                # An episode that ended before step 100 keeps its last value.
+                "entropy_decrease_100": metrics.entropy_decrease_rate(
+                    r.search_entropy[min(EARLY_STEP, r.steps) :][:1], r.initial_search_entropy
                 )[0],
                 "discovered": metrics.fraction_discovered(r.n_discovered[-1:], r.num_targets)[0]
                 if r.num_targets
