@@ -115,6 +115,16 @@ def test_sample_futures_draw_from_the_knowledge_only(rng):
     assert (world.search_entropy[futures.targets[hidden]] > 0).all()
 
 
+def _greedy_choices(env, obs, info) -> set[int]:
+    """The moves the greedy planner takes here over a dozen tie-breaking seeds."""
+    choices = set()
+    for seed in range(12):
+        greedy = GreedyAgent()
+        greedy.reset(env, seed)
+        choices.add(greedy.act(obs, info))
+    return choices
+
+
 def test_greedy_moves_is_the_greedy_rule(rng):
     # On one future, the batched rule takes a move the greedy planner can take.
     env = SATGraphEnv(task="sat", grid_size=9, num_targets=3, max_steps=60)
@@ -122,11 +132,7 @@ def test_greedy_moves_is_the_greedy_rule(rng):
     world = env.world
     sim = FutureSimulator(world.config, world.graph, world.fov_dense)
     for _ in range(40):
-        allowed = set()
-        for s in range(12):
-            greedy = GreedyAgent()
-            greedy.reset(env, s)
-            allowed.add(greedy.act(obs, info))
+        allowed = _greedy_choices(env, obs, info)
         move = greedy_moves(_true_batch(world), sim, rng.random((1, 4)))[0]
         assert move in allowed
         obs, _, _, _, info = env.step(random_valid_action(obs["action_mask"], rng))
@@ -280,11 +286,7 @@ def test_rollout_over_one_goal_is_greedy(rng):
     agent = RolloutAgent(samples=2, horizon=6, goals=1)
     agent.reset(env, 0)
     for _ in range(30):
-        allowed = set()
-        for s in range(12):
-            greedy = GreedyAgent()
-            greedy.reset(env, s)
-            allowed.add(greedy.act(obs, info))
+        allowed = _greedy_choices(env, obs, info)
         action = agent.act(obs, info)
         if obs["action_mask"].sum() > 1:
             assert action in allowed
