@@ -187,11 +187,11 @@ def test_workers_die_with_their_parent_killed_with_sigkill(tmp_path):
         import os, sys, time
         from concurrent.futures import ProcessPoolExecutor
         from multiprocessing import get_context
-        from sb3_satgraph.evaluation.runner import _init_worker
+        from sb3_satgraph.evaluation.runner import init_worker
 
         if __name__ == "__main__":
             with ProcessPoolExecutor(1, mp_context=get_context("spawn"),
-                                     initializer=_init_worker,
+                                     initializer=init_worker,
                                      initargs=(os.getpid(),)) as pool:
                 print(pool.submit(os.getpid).result(), flush=True)
                 time.sleep(600)

@@ -271,7 +271,7 @@ def _run_local(units: list[tuple], root: Path, workers: int, progress: bool, key
 def _run_pool(units: list[tuple], root: Path, workers: int, keys: dict, bar: tqdm) -> None:
     # spawn: safe with torch's thread pools, whatever the parent has done.
     context = get_context("spawn")
-    pool_options = {"initializer": _init_worker, "initargs": (os.getpid(),)}
+    pool_options = {"initializer": init_worker, "initargs": (os.getpid(),)}
     with ProcessPoolExecutor(workers, mp_context=context, **pool_options) as pool:
         with _children_ignore_ctrl_c():
             futures = {pool.submit(run_unit, unit): unit for unit in units}
@@ -293,7 +293,7 @@ def _run_pool(units: list[tuple], root: Path, workers: int, keys: dict, bar: tqd
 _PR_SET_PDEATHSIG = 1
 
 
-def _init_worker(parent_pid: int) -> None:
+def init_worker(parent_pid: int) -> None:
     """Tie a worker process's life to its parent's (the command that started it).
 
     A worker left behind by a parent killed with ``kill -9`` (or dead of any cause) would

@@ -327,13 +327,13 @@ def collect_round(
         from concurrent.futures import ProcessPoolExecutor, as_completed
         from multiprocessing import get_context
 
-        from sb3_satgraph.evaluation.runner import _init_worker
+        from sb3_satgraph.evaluation.runner import init_worker
 
         weights = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
         with ProcessPoolExecutor(
             max_workers=min(workers, len(todo)),
             mp_context=get_context("spawn"),
-            initializer=_init_worker,
+            initializer=init_worker,
             initargs=(os.getpid(),),
         ) as pool:
             futures = {
