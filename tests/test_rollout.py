@@ -315,3 +315,9 @@ def test_rollout_over_goals_is_reproducible_and_valid():
 def test_rollout_goals_option_is_checked():
     with pytest.raises(ValueError, match="goals must be"):
         make_baseline("rollout:goals=-1")
+
+
+def test_only_the_rollout_planner_refuses_teams():
+    from sb3_satgraph.baselines import BASELINES
+
+    assert [name for name in BASELINES if not BASELINES[name]().plans_teams] == ["rollout"]

@@ -43,6 +43,9 @@ REPLAY_CONFIGS = [
     dict(task="search", num_targets=0, grid_size=9, search_init="sparse", max_steps=60),
 ]
 
+#: The baselines that plan a team (the rollout planner plans one robot and refuses a team).
+TEAM_PLANNERS = sorted(name for name in BASELINES if BASELINES[name]().plans_teams)
+
 
 def _action(mask: np.ndarray, rng: np.random.Generator, t: int) -> int:
     # Now and then any direction, so that masked moves (invalid_action) are replayed too.
@@ -479,7 +482,7 @@ def _team_play(agent, env, seed: int, steps: int) -> tuple[list[list[int]], list
     return actions, rewards
 
 
-@pytest.mark.parametrize("name", sorted(BASELINES))
+@pytest.mark.parametrize("name", TEAM_PLANNERS)
 @pytest.mark.parametrize("options", REPLAY_CONFIGS[:1] + REPLAY_CONFIGS[2:])
 def test_team_baselines_with_one_robot_choose_what_the_single_robot_planners_choose(name, options):
     options = {**options, "grid_size": 9, "max_steps": 40}
@@ -499,7 +502,7 @@ def test_team_baselines_with_one_robot_choose_what_the_single_robot_planners_cho
         assert _team_play(BASELINES[name](), team, seed, 40) == (expected, rewards), (name, seed)
 
 
-@pytest.mark.parametrize("name", sorted(BASELINES))
+@pytest.mark.parametrize("name", TEAM_PLANNERS)
 def test_team_baselines_make_valid_reproducible_moves(name):
     env = SATGraphTeamEnv(task="sat", grid_size=9, num_targets=3, max_steps=30, num_robots=3)
     first = _team_play(BASELINES[name](), env, seed=4, steps=30)

@@ -36,6 +36,9 @@ class Agent(ABC):
     name: str = "agent"
     #: The robot being planned (an index in robot order); 0 outside :meth:`act_team`.
     robot_index: int = 0
+    #: Whether the agent plans a team of robots (MODEL.md 11); one that does not refuses a
+    #: team env in :meth:`reset`.
+    plans_teams: bool = True
 
     @property
     def env_options(self) -> dict[str, Any]:

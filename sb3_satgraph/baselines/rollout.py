@@ -75,6 +75,7 @@ class RolloutAgent(Agent):
     """
 
     name = "rollout"
+    plans_teams = False
 
     def __init__(
         self,
