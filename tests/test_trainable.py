@@ -3,7 +3,8 @@
 ``tests/data/shipped_outputs.npz`` holds fixed observations (a random walk of
 ``SATGraph-SAT-v0`` and of ``SATGraph-Team-v0``, with the three extra channels) and each
 shipped model's logits and deterministic actions on them, as written by the network
-before the constant abstract row's attention was narrowed to its ``is_abstract`` column.
+before the constant abstract row's attention was narrowed to its ``is_abstract`` column
+(``hetero-search`` and ``-seed2``, retrained after that, by the current network).
 """
 
 from __future__ import annotations
