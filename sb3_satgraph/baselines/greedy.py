@@ -99,9 +99,8 @@ def greedy_scores(
     if cfg.has_track and track_weight and batch.known.any():
         rows = np.flatnonzero(batch.known.reshape(-1))
         beliefs = batch.beliefs.reshape(b * m, n)[rows]
-        after = model.expected_entropy_after_sensing(beliefs, fov, cfg.p_detect)  # (N, R)
         track = np.zeros((n, b * m))
-        track[:, rows] = model.belief_entropy(beliefs)[None, :] - after
+        track[:, rows] = model.information_gains(beliefs, fov, cfg.p_detect)
         gains += track_weight * track.reshape(n, b, m).sum(axis=2).T
     hops = graph.hop_distances[batch.robots]  # (B, N)
     return np.where(hops > 0, gains / np.maximum(hops, 1), -np.inf)

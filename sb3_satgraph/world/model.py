@@ -244,11 +244,23 @@ def viewpoint_gains(
     if search_entropy is not None and w_search:
         gain += w_search * (view @ search_entropy)
     if beliefs is not None and len(beliefs) and w_track:
-        if belief_entropies is None:
-            belief_entropies = belief_entropy(beliefs)
-        after = expected_entropy_after_sensing(beliefs, view, p_detect)
-        gain += w_track * (belief_entropies[None, :] - after).sum(axis=1)
+        gain += w_track * information_gains(beliefs, view, p_detect, belief_entropies).sum(axis=1)
     return gain
+
+
+def information_gains(
+    beliefs: np.ndarray,
+    fov_matrix: sp.spmatrix,
+    p_detect: float = 1.0,
+    belief_entropies: np.ndarray | None = None,
+) -> np.ndarray:
+    """``(V, M)`` expected entropy (bits) one sensing from each viewpoint removes from each
+    belief: its entropy minus :func:`expected_entropy_after_sensing`. The tracking term of
+    :func:`viewpoint_gains`, per belief, for callers that sum it their own way (the
+    batched greedy planner, per future)."""
+    if belief_entropies is None:
+        belief_entropies = belief_entropy(beliefs)
+    return belief_entropies[None, :] - expected_entropy_after_sensing(beliefs, fov_matrix, p_detect)
 
 
 def candidate_count(beliefs: np.ndarray, confidence: float = 0.95) -> np.ndarray:
