@@ -48,6 +48,8 @@ class SATGraphExperimentManager(ExperimentManager):
     - ``objective`` / ``load_trial``: for a team id every ``-optimize`` trial, and a trial
       loaded with ``--storage ... --trial-id``, gets ``team_column=True`` back, since
       the sampled ``policy_kwargs`` replace the config's.
+    - ``_load_pretrained_agent`` also anchors an ``--algo ppo_anchor`` model to its
+      ``-i`` file (:class:`~sb3_satgraph.training.anchored.AnchoredPPO`).
     - ``setup_experiment`` / ``learn``: note when setup is done (errors before it are the
       user's, reported in one line) and the step a Ctrl-C stopped training at (rl-zoo
       catches it and saves the model); with ``continue_step_count`` (``--resume``) the
@@ -127,16 +129,18 @@ class SATGraphExperimentManager(ExperimentManager):
         """``-i``: the model through the safe loader; a replay buffer beside it refused.
 
         As rl-zoo's, the config's ``policy`` and ``policy_kwargs`` are dropped (the saved
-        policy is kept) and the other hyperparameters override the saved ones.
+        policy is kept) and the other hyperparameters override the saved ones. An
+        ``--algo ppo_anchor`` model without an ``anchor_path`` is anchored to the ``-i``
+        file (a resumed checkpoint keeps the path it was saved with).
         """
         if self.trust_pickle:
-            return super()._load_pretrained_agent(hyperparams, env)
+            return _anchored_to(super()._load_pretrained_agent(hyperparams, env), self.trained_agent)
         print("Loading pretrained agent")
         hyperparams.pop("policy", None)
         hyperparams.pop("policy_kwargs", None)
         folder = os.path.dirname(self.trained_agent)
         refuse_pickle_file(os.path.join(folder, "replay_buffer.pkl"), False, "a replay buffer")
-        return load_for_training(
+        model = load_for_training(
             ALGOS[self.algo],
             self.trained_agent,
             trust_pickle=False,
@@ -147,6 +151,7 @@ class SATGraphExperimentManager(ExperimentManager):
             device=self.device,
             **hyperparams,
         )
+        return _anchored_to(model, self.trained_agent)
 
     def _maybe_normalize(self, env: VecEnv, eval_env: bool) -> VecEnv:
         """rl-zoo's normalisation, refusing the ``vecnormalize.pkl`` it would unpickle.
@@ -211,6 +216,15 @@ class SATGraphExperimentManager(ExperimentManager):
                 algo.learn = plain  # type: ignore[method-assign]
             else:
                 del algo.learn
+
+
+def _anchored_to(model: BaseAlgorithm, path: str) -> BaseAlgorithm:
+    """``model`` with ``anchor_path = path`` if it is an AnchoredPPO without one."""
+    from sb3_satgraph.training.anchored import AnchoredPPO
+
+    if isinstance(model, AnchoredPPO) and model.anchor_path is None:
+        model.anchor_path = path
+    return model
 
 
 def run_zoo_train(

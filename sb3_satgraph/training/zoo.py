@@ -121,7 +121,8 @@ def with_team_column(params: dict[str, Any]) -> dict[str, Any]:
 
 
 def register_with_zoo() -> None:
-    """Make ``ppo_mask``, ``SATGraphPolicy`` and the graph-policy sampler known to rl-zoo3."""
+    """Make ``ppo_mask``, ``ppo_anchor``, ``SATGraphPolicy`` and the graph-policy sampler
+    known to rl-zoo3."""
     from rl_zoo3 import hyperparams_opt
     from rl_zoo3.utils import ALGOS
     from sb3_contrib import MaskablePPO
@@ -129,17 +130,20 @@ def register_with_zoo() -> None:
 
     import sb3_satgraph  # noqa: F401  (registers the envs)
     from sb3_satgraph.policies import MaskableSATGraphPolicy, SATGraphPolicy
+    from sb3_satgraph.training.anchored import AnchoredPPO
 
     ALGOS.setdefault("ppo_mask", MaskablePPO)
+    # PPO with a KL penalty towards the starting policy (zoo_configs/ppo_anchor.yml).
+    ALGOS.setdefault("ppo_anchor", AnchoredPPO)
     # rl-zoo reads a run's args.yml / config.yml with yaml.UnsafeLoader (docs/security.md).
     from sb3_satgraph.safe_load import use_safe_yaml_in_zoo
 
     use_safe_yaml_in_zoo()
-    for algo in (PPO, A2C):
+    for algo in (PPO, A2C):  # AnchoredPPO shares PPO's aliases
         algo.policy_aliases["SATGraphPolicy"] = SATGraphPolicy
     MaskablePPO.policy_aliases["SATGraphPolicy"] = MaskableSATGraphPolicy
     # rl-zoo's PPO sampler draws an MLP `net_arch`, which the graph policy has no use for.
-    for algo_name in ("ppo", "ppo_mask"):
+    for algo_name in ("ppo", "ppo_mask", "ppo_anchor"):
         hyperparams_opt.HYPERPARAMS_SAMPLER[algo_name] = _sample_graph_ppo_params
         hyperparams_opt.HYPERPARAMS_CONVERTER[algo_name] = _convert_graph_ppo_params
 
