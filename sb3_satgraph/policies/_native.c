@@ -1,12 +1,22 @@
-/* Layer 3's readouts (sb3_satgraph/policies/pooling.py, PlaceReadouts) as fused passes.
+/* Fused CPU kernels of the policy's layer 2 GCN and layer 3 readouts, and of PPO's
+ * minibatch assembly (sb3_satgraph/policies/native.py registers them as torch.library
+ * ops: satgraph::readouts, satgraph::gcn_tail, satgraph::assemble).
  *
- * PyTorch runs layer 3's attention and GCN readout as ~25 operators, each a pass over a
- * place-sized tensor. Here each sample's places are handled together while they are in
- * cache: one pass for the forward after the keys' matrix product, one for the backward
- * before the two matrix products (which stay in PyTorch's BLAS). Loaded with ctypes by
- * sb3_satgraph/policies/native.py, which checks the arguments; this file assumes them
- * valid: float32, contiguous, widths D and C multiples of 8, int64 indices, each
- * sample's places one contiguous run [ptr[b], ptr[b + 1]), A symmetric and block-diagonal.
+ * The place-sized tensors of a minibatch do not stay in cache from one PyTorch operator to
+ * the next. These kernels handle one sample's places at a time while they are in cache:
+ * the readouts' forward is one pass per sample after the keys' matrix product, its
+ * backward two; the GCN aggregations apply the ReLU masks inside passes they make anyway;
+ * the tall, narrow matrix products (N, K) @ (K, M) run in a register-blocked kernel.
+ *
+ * Preconditions, checked by native.py (native.unusable_reason and the ops' checks), not
+ * here: float32 and int64 arrays, contiguous; every width (C, D, M) a multiple of 8; each
+ * sample's places one contiguous run [ptr[b], ptr[b + 1]); A symmetric, block-diagonal
+ * by sample, in CSR form (crow, col, values).
+ *
+ * Each exported function states its argument types in SIGNATURES below, one character per
+ * argument: F float *, L int64_t *, B uint8_t *, I int64_t, i int, f float; before the
+ * colon the return type (v void, i int). native.py builds its ctypes declarations from
+ * named Python declarations and refuses the library when any string differs from its own.
  *
  * Samples are split over OpenMP threads and every sum runs in a fixed order within one
  * sample, so the results do not depend on the number of threads. The library links the
@@ -36,8 +46,27 @@ static inline __m256 leaky(__m256 v, __m256 slope)
     return _mm256_blendv_ps(_mm256_mul_ps(v, slope), v, positive);
 }
 
-/* Bumped whenever a function's arguments change: native.py refuses a stale build. */
-int satgraph_native_version(void) { return 4; }
+/* Bumped whenever a function's arguments or meaning change: native.py refuses a stale build. */
+int satgraph_native_version(void) { return 5; }
+
+static const struct {
+    const char *name, *signature;
+} SIGNATURES[] = {
+    {"satgraph_readouts_forward", "v:FFFFLLLFLIFFFFFIIIfi"},
+    {"satgraph_readouts_backward_scores", "v:FFFFLFFFFFIIIfi"},
+    {"satgraph_readouts_backward_places", "v:FFFFLLLFLIFFFFLIIi"},
+    {"satgraph_spread", "v:LLFFFFIIii"},
+    {"satgraph_matmul", "v:FFFFIIIii"},
+    {"satgraph_assemble", "i:LILLLLLLFLBLILLLLLFLIIi"},
+};
+
+/* The signature string of the exported function `name`, or NULL for an unknown name. */
+const char *satgraph_native_signature(const char *name)
+{
+    for (size_t k = 0; k < sizeof SIGNATURES / sizeof SIGNATURES[0]; ++k)
+        if (strcmp(SIGNATURES[k].name, name) == 0) return SIGNATURES[k].signature;
+    return NULL;
+}
 
 int satgraph_native_cpu_ok(void)
 {
@@ -271,8 +300,9 @@ void satgraph_spread(const int64_t *restrict crow, const int64_t *restrict col,
 }
 
 /* Matrix products out (N, M) = X (N, K) @ Wt (K, M) [+ bias] [relu], for the tall, narrow
- * products of the place embeddings (M = 64). MKL runs these at ~60 % of the rate of this
- * 6 x 16 register block on an AMD EPYC (docs/design.md, "Native kernels"). Each output is
+ * products of the place embeddings (N in the thousands, K and M the widths). A block of 6
+ * rows by 16 columns keeps its 12 accumulators in registers over the whole k loop; a last
+ * block of 8 columns takes a width that is a multiple of 8 but not of 16. Each output is
  * one FMA chain over k in order, so its bits do not depend on the thread count. */
 static inline __m256 epilogue(__m256 v, const float *bias, int relu)
 {
@@ -289,6 +319,9 @@ static inline __m256 epilogue(__m256 v, const float *bias, int relu)
 #define ROW_STORE(r)                                                          \
     _mm256_storeu_ps(out + (r) * M + c, epilogue(a##r##0, b0, relu));         \
     _mm256_storeu_ps(out + (r) * M + c + 8, epilogue(a##r##1, b1, relu));
+#define ROW_FMA8(r)                                                           \
+    a##r##0 = _mm256_fmadd_ps(_mm256_broadcast_ss(X + (r) * K + k), w0, a##r##0);
+#define ROW_STORE8(r) _mm256_storeu_ps(out + (r) * M + c, epilogue(a##r##0, b0, relu));
 
 static inline void matmul_block6(const float *restrict X, const float *restrict Wt,
                                  const float *restrict bias, float *restrict out, int64_t K,
@@ -317,17 +350,48 @@ static inline void matmul_block1(const float *restrict X, const float *restrict 
     ROW_STORE(0)
 }
 
+/* The last 8 columns [c, c + 8) where M is not a multiple of 16. */
+static inline void matmul_block6_8(const float *restrict X, const float *restrict Wt,
+                                   const float *restrict bias, float *restrict out, int64_t K,
+                                   int64_t M, int64_t c, int relu)
+{
+    __m256 a00 = _mm256_setzero_ps(), a10 = a00, a20 = a00, a30 = a00, a40 = a00, a50 = a00;
+    for (int64_t k = 0; k < K; ++k) {
+        const __m256 w0 = _mm256_loadu_ps(Wt + k * M + c);
+        ROW_FMA8(0) ROW_FMA8(1) ROW_FMA8(2) ROW_FMA8(3) ROW_FMA8(4) ROW_FMA8(5)
+    }
+    const float *b0 = bias ? bias + c : NULL;
+    ROW_STORE8(0) ROW_STORE8(1) ROW_STORE8(2) ROW_STORE8(3) ROW_STORE8(4) ROW_STORE8(5)
+}
+
+static inline void matmul_block1_8(const float *restrict X, const float *restrict Wt,
+                                   const float *restrict bias, float *restrict out, int64_t K,
+                                   int64_t M, int64_t c, int relu)
+{
+    __m256 a00 = _mm256_setzero_ps();
+    for (int64_t k = 0; k < K; ++k) {
+        const __m256 w0 = _mm256_loadu_ps(Wt + k * M + c);
+        ROW_FMA8(0)
+    }
+    const float *b0 = bias ? bias + c : NULL;
+    ROW_STORE8(0)
+}
+
 void satgraph_matmul(const float *restrict X, const float *restrict Wt, const float *restrict bias,
                      float *restrict out, int64_t N, int64_t K, int64_t M, int relu, int threads)
 {
-    const int64_t blocks = N / 6;
+    const int64_t blocks = N / 6, wide = M - M % 16; /* columns [wide, M): one 8-block */
 #pragma omp parallel for schedule(static) num_threads(threads)
-    for (int64_t b = 0; b < blocks; ++b)
-        for (int64_t c = 0; c < M; c += 16)
+    for (int64_t b = 0; b < blocks; ++b) {
+        for (int64_t c = 0; c < wide; c += 16)
             matmul_block6(X + 6 * b * K, Wt, bias, out + 6 * b * M, K, M, c, relu);
-    for (int64_t r = 6 * blocks; r < N; ++r)
-        for (int64_t c = 0; c < M; c += 16)
+        if (wide < M) matmul_block6_8(X + 6 * b * K, Wt, bias, out + 6 * b * M, K, M, wide, relu);
+    }
+    for (int64_t r = 6 * blocks; r < N; ++r) {
+        for (int64_t c = 0; c < wide; c += 16)
             matmul_block1(X + r * K, Wt, bias, out + r * M, K, M, c, relu);
+        if (wide < M) matmul_block1_8(X + r * K, Wt, bias, out + r * M, K, M, wide, relu);
+    }
 }
 
 /* A minibatch's graph from a decoded rollout (decode.py, DecodedRollout.batch): each
@@ -336,8 +400,10 @@ void satgraph_matmul(const float *restrict X, const float *restrict Wt, const fl
  * per graph its first place, the graphs' CSR (crow, cols, values), neighbours (S, 4) and
  * has_neighbor (S, 4); tables: T triples (source, destination, row bytes) of per-place
  * rows to gather. Out: place_batch (N), crow (N + 1), cols and values (nnz), neighbor
- * index (B, 4), 0 where there is no neighbour. The caller sizes N and nnz. */
-void satgraph_assemble(const int64_t *restrict indices, int64_t B, const int64_t *restrict counts,
+ * index (B, 4), 0 where there is no neighbour. The caller sizes the outputs for
+ * num_places (N) and num_entries (nnz); when the samples hold another number, nothing is
+ * written and the function returns -1 (0 on success). */
+int satgraph_assemble(const int64_t *restrict indices, int64_t B, const int64_t *restrict counts,
                        const int64_t *restrict place_ptr, const int64_t *restrict graph_of,
                        const int64_t *restrict graph_place_ptr, const int64_t *restrict crow,
                        const int64_t *restrict cols, const float *restrict values,
@@ -346,7 +412,8 @@ void satgraph_assemble(const int64_t *restrict indices, int64_t B, const int64_t
                        int64_t *restrict place_offsets, int64_t *restrict entry_offsets,
                        int64_t *restrict out_batch, int64_t *restrict out_crow,
                        int64_t *restrict out_cols, float *restrict out_values,
-                       int64_t *restrict out_neighbors, int threads)
+                       int64_t *restrict out_neighbors, int64_t num_places,
+                       int64_t num_entries, int threads)
 {
     int64_t places = 0, entries = 0;
     for (int64_t b = 0; b < B; ++b) {
@@ -356,6 +423,7 @@ void satgraph_assemble(const int64_t *restrict indices, int64_t B, const int64_t
         places += counts[s];
         entries += crow[start + counts[s]] - crow[start];
     }
+    if (places != num_places || entries != num_entries) return -1;
     out_crow[places] = entries;
 #pragma omp parallel for schedule(static) num_threads(threads)
     for (int64_t b = 0; b < B; ++b) {
@@ -379,11 +447,13 @@ void satgraph_assemble(const int64_t *restrict indices, int64_t B, const int64_t
         for (int k = 0; k < 4; ++k)
             out_neighbors[4 * b + k] = has_neighbor[4 * s + k] ? neighbors[4 * s + k] - shift : 0;
     }
+    return 0;
 }
 
 static struct PyModuleDef native_module = {
     PyModuleDef_HEAD_INIT, "_native",
-    "Fused kernels of layer 3's readouts, called through ctypes (sb3_satgraph.policies.native).",
+    "Fused kernels of the policy's GCN tail, readouts and minibatch assembly, called "
+    "through ctypes by sb3_satgraph.policies.native.",
     -1, NULL,
 };
 

@@ -248,6 +248,7 @@ class DecodedRollout:
         num_samples, max_nodes, num_features = x.shape
         self.num_samples, self.chunk = num_samples, chunk
         self._terms: dict[Hashable, TermDicts] = {}
+        self._arrays: native.RolloutArrays | None = None
 
         # A sample starts a new graph where any of what the graph half reads changes.
         graph_keys = (obs["node_mask"], obs["edge_index"], obs["edge_mask"], x[..., IS_ABSTRACT])
@@ -429,15 +430,33 @@ class DecodedRollout:
             }
         return data
 
+    def _native_arrays(self) -> native.RolloutArrays:
+        """What :func:`~sb3_satgraph.policies.native.assemble` reads of this rollout."""
+        if self._arrays is None:
+            self._arrays = native.RolloutArrays(
+                counts=self.counts,
+                place_ptr=self.place_ptr,
+                graph_of=self.graph_of,
+                sample_entries=self.sample_entries,
+                neighbors=self.neighbors,
+                has_neighbor=self.has_neighbor,
+                graph_place_ptr=self.graph_place_ptr,
+                crow=self.crow,
+                cols=self.cols,
+                values=self.values,
+            )
+        return self._arrays
+
     def _native_batch(
         self, indices: th.Tensor, counts: th.Tensor, terms: TermDicts | None
     ) -> HeteroData:
-        """:meth:`batch` without edges, its index work done by the native kernels
-        (:func:`~sb3_satgraph.policies.native.assemble`): the same tensors, one call."""
+        """:meth:`batch` without edges, its index work done in one call of the op
+        ``satgraph::assemble`` (:func:`~sb3_satgraph.policies.native.assemble`), which
+        gives the same tensors."""
         per_place, per_sample = terms if terms is not None else ({}, {})
         tables = [self.place_x, *per_place.values()]
         place_batch, crow, cols, values, neighbor_index, rows = native.assemble(
-            self, indices, counts, tables
+            self._native_arrays(), indices, tables
         )
         num_places = len(place_batch)
         data = _assemble(

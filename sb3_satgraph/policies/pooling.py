@@ -30,8 +30,13 @@ gradient back through a second sparse product.
 
 **Both at once.** :class:`PlaceReadouts` computes the attention and the GCN readout in one
 autograd function, so that their backward writes one place-sized gradient instead of two
-that autograd then adds (x1.05 on an SGD update at minibatch 128, 30.4 against 28.9 ms,
-median of 8 interleaved repeats).
+that autograd then adds.
+
+**Native kernels.** Where :func:`~sb3_satgraph.policies.native.unusable_reason` is None,
+the same functions run as the ``torch.library`` ops of
+:mod:`~sb3_satgraph.policies.native`: acting calls ``satgraph::readouts``
+(:func:`place_readouts` without gradients) and training ``satgraph::gcn_tail``
+(:func:`gcn_tail_readouts`, which also takes layer 2's GCN).
 
 ``tests/test_pooling.py`` checks the function and its gradients against PyTorch's
 autograd in double precision.
@@ -43,7 +48,6 @@ import torch as th
 import torch.nn.functional as F
 
 from sb3_satgraph.policies import native
-from sb3_satgraph.policies.native import NativeGCNTail
 from sb3_satgraph.policies.sparse import csr_matmul, csr_tensor
 
 
@@ -274,8 +278,9 @@ def place_readouts(
     rows: th.Tensor,
     segments: PlaceSegments,
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-    """Layer 3's readouts (:class:`PlaceReadouts`; without gradients, the native forward
-    where :func:`~sb3_satgraph.policies.native.usable`).
+    """Layer 3's readouts: :class:`PlaceReadouts`, or without gradients, where
+    :func:`~sb3_satgraph.policies.native.usable`, the op ``satgraph::readouts``
+    (:func:`~sb3_satgraph.policies.native.readouts`), which computes the same forward.
 
     Returns the messages ``(B, D)`` of a one-head bipartite ``GATv2Conv`` from every place
     to its sample's abstract node (before the residual and the bias), ``(A h)`` at ``rows``
@@ -300,8 +305,8 @@ def place_readouts(
     gradients = th.is_grad_enabled() and any(t.requires_grad for t in inputs[:4])
     if gradients or not native.usable(places, gat.lin_l.weight, adjacency):
         pooled, row_values, mean = PlaceReadouts.apply(*inputs)
-    else:  # acting: the native forward, not even an autograd function (tens of us a call)
-        pooled, row_values, mean = native.readouts_forward(*inputs)[:3]
+    else:  # acting: the kernels' forward, with no autograd function around it
+        pooled, row_values, mean = native.readouts(*inputs)
     return _messages(gat, pooled, segments), row_values, mean
 
 
@@ -314,14 +319,15 @@ def gcn_tail_readouts(
     rows: th.Tensor,
     segments: PlaceSegments,
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-    """:func:`place_readouts` of ``h2 = relu(gcn(relu(z1)))``, from layer 1's pre-activation
-    ``z1``, by :class:`~sb3_satgraph.policies.native.NativeGCNTail` (check
-    :func:`~sb3_satgraph.policies.native.usable` first). ``gcn`` is layer 2's
-    ``GCNConv``, ``gat`` layer 3's one-head ``GATv2Conv``; ``query`` the abstract embeddings
-    after layer 2."""
+    """:func:`place_readouts` of ``h2 = relu(gcn(relu(z1)))``, from the pre-activation
+    ``z1`` of the layer before ``gcn``, with gradients, by the op ``satgraph::gcn_tail``
+    (:func:`~sb3_satgraph.policies.native.gcn_tail`; check
+    :func:`~sb3_satgraph.policies.native.unusable_reason` first). ``gcn`` is the last
+    layer's but one ``GCNConv``, ``gat`` the last layer's one-head ``GATv2Conv``; ``query``
+    the abstract embeddings before the last layer."""
     weight = gcn.lin.weight
     bias = gcn.bias if gcn.bias is not None else weight.new_zeros(len(weight))
-    pooled, row_values, mean = NativeGCNTail.apply(
+    pooled, row_values, mean = native.gcn_tail(
         z1, weight, bias, *_score_inputs(gat, query), segments, gat.negative_slope, adjacency, rows
     )
     return _messages(gat, pooled, segments), row_values, mean
