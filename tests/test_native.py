@@ -334,9 +334,9 @@ def test_a_kernel_call_names_every_argument_and_checks_its_tensors():
         matmul(**{k: v for k, v in named.items() if k != "relu"})
     with pytest.raises(TypeError, match="unknown \\['rows'\\]"):
         matmul(**named, rows=6)
-    with pytest.raises(TypeError, match="x must be a contiguous torch.float32"):
+    with pytest.raises(TypeError, match="x must be a torch.float32 tensor"):
         matmul(**{**named, "x": x.double()})
-    with pytest.raises(TypeError, match="weight_t must be a contiguous"):
+    with pytest.raises(TypeError, match="weight_t must be contiguous"):
         matmul(**{**named, "weight_t": th.ones(16, 8).t()})
 
 
@@ -375,6 +375,12 @@ def test_the_ops_refuse_arguments_the_kernels_do_not_take():
         th.ops.satgraph.readouts(z1[:, :12], query_rows, weight3[:, :12], att, *graph, 0.2)
     with pytest.raises(ValueError, match="rows out of range"):
         bad = (*graph[:4], th.tensor([0, 8]))
+        th.ops.satgraph.readouts(z1, query_rows, weight3, att, *bad, 0.2)
+    with pytest.raises(ValueError, match="column index"):
+        bad = (graph[0], graph[1], graph[2].clone().fill_(8), *graph[3:])
+        th.ops.satgraph.readouts(z1, query_rows, weight3, att, *bad, 0.2)
+    with pytest.raises(ValueError, match="ptr must run"):
+        bad = (graph[0].flip(0), *graph[1:])
         th.ops.satgraph.readouts(z1, query_rows, weight3, att, *bad, 0.2)
     with pytest.raises(ValueError, match="query_rows"):
         th.ops.satgraph.readouts(z1, query_rows[:1], weight3, att, *graph, 0.2)

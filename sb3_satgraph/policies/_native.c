@@ -58,6 +58,7 @@ static const struct {
     {"satgraph_spread", "v:LLFFFFIIii"},
     {"satgraph_matmul", "v:FFFFIIIii"},
     {"satgraph_assemble", "i:LILLLLLLFLBLILLLLLFLIIi"},
+    {"satgraph_check_graph", "i:LILLIILI"},
 };
 
 /* The signature string of the exported function `name`, or NULL for an unknown name. */
@@ -66,6 +67,26 @@ const char *satgraph_native_signature(const char *name)
     for (size_t k = 0; k < sizeof SIGNATURES / sizeof SIGNATURES[0]; ++k)
         if (strcmp(SIGNATURES[k].name, name) == 0) return SIGNATURES[k].signature;
     return NULL;
+}
+
+/* Whether the samples' runs ptr (B + 1), the N x N CSR matrix (crow (N + 1), col (nnz))
+ * and rows (R) are what the readout kernels may index: 0 if so; 1 where ptr does not run
+ * from 0 to N without decreasing, 2 where crow does not run from 0 to nnz without
+ * decreasing, 3 for a column outside [0, N), 4 for a row outside [0, N). */
+int satgraph_check_graph(const int64_t *ptr, int64_t B, const int64_t *crow, const int64_t *col,
+                         int64_t N, int64_t nnz, const int64_t *rows, int64_t R)
+{
+    if (ptr[0] != 0 || ptr[B] != N) return 1;
+    for (int64_t b = 0; b < B; ++b)
+        if (ptr[b + 1] < ptr[b]) return 1;
+    if (crow[0] != 0 || crow[N] != nnz) return 2;
+    for (int64_t j = 0; j < N; ++j)
+        if (crow[j + 1] < crow[j]) return 2;
+    int64_t bad = 0;
+    for (int64_t e = 0; e < nnz; ++e) bad |= (uint64_t)col[e] >= (uint64_t)N;
+    if (bad) return 3;
+    for (int64_t r = 0; r < R; ++r) bad |= (uint64_t)rows[r] >= (uint64_t)N;
+    return bad ? 4 : 0;
 }
 
 int satgraph_native_cpu_ok(void)

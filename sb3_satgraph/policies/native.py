@@ -215,6 +215,19 @@ _DECLARATIONS: dict[str, tuple[_Type, dict[str, _Type]]] = {
             threads=_INT,
         ),
     ),
+    "satgraph_check_graph": (
+        _INT,
+        dict(
+            ptr=_INT64S,
+            num_graphs=_INT64,
+            crow=_INT64S,
+            col=_INT64S,
+            num_places=_INT64,
+            num_entries=_INT64,
+            rows=_INT64S,
+            num_rows=_INT64,
+        ),
+    ),
 }
 
 
@@ -225,9 +238,9 @@ def _signature(declaration: tuple[_Type, dict[str, _Type]]) -> str:
 
 
 class _Kernel:
-    """A C function called with every argument named: tensors become their data pointers
-    after their dtype and contiguity are checked against the declaration, ``None`` is a
-    null pointer, and ``threads`` defaults to ``torch.get_num_threads()``."""
+    """A C function called with every argument named: a tensor becomes its data pointer
+    after its dtype and contiguity are checked against the declaration, ``None`` is a null
+    pointer, and ``threads`` defaults to ``torch.get_num_threads()``."""
 
     def __init__(self, function, name: str, declaration: tuple[_Type, dict[str, _Type]]):
         result, parameters = declaration
@@ -235,28 +248,27 @@ class _Kernel:
         function.restype = result.ctype
         self.function, self.name = function, name
         self.parameters = parameters
-        self.names = frozenset(parameters)
+        #: (name, tensor dtypes or None for a scalar), in the C function's order
+        self.order = [(name, kind.dtypes or None) for name, kind in parameters.items()]
+        self.threads = "threads" in parameters
 
     def __call__(self, **arguments):
-        if "threads" in self.names:
-            arguments.setdefault("threads", th.get_num_threads())
-        if arguments.keys() != self.names:
+        if self.threads and "threads" not in arguments:
+            arguments["threads"] = th.get_num_threads()
+        if len(arguments) != len(self.order) or not all(n in arguments for n, _ in self.order):
             raise TypeError(
-                f"{self.name}: missing {sorted(self.names - arguments.keys())}, "
-                f"unknown {sorted(arguments.keys() - self.names)}"
+                f"{self.name}: missing {sorted(self.parameters.keys() - arguments.keys())}, "
+                f"unknown {sorted(arguments.keys() - self.parameters.keys())}"
             )
         values = []
-        for name, kind in self.parameters.items():
+        for name, dtypes in self.order:
             value = arguments[name]
-            if isinstance(value, th.Tensor):
-                if value.dtype not in kind.dtypes or not value.is_contiguous():
-                    raise TypeError(
-                        f"{self.name}: {name} must be a contiguous {kind.dtypes[0]} tensor "
-                        f"(parameter type {kind.code}), got {value.dtype}"
-                    )
+            if dtypes is not None and value is not None:
+                if not (isinstance(value, th.Tensor) and value.dtype in dtypes):
+                    raise TypeError(f"{self.name}: {name} must be a {dtypes[0]} tensor or None")
+                if not value.is_contiguous():
+                    raise TypeError(f"{self.name}: {name} must be contiguous")
                 value = value.data_ptr()
-            elif value is not None and kind.dtypes:
-                raise TypeError(f"{self.name}: {name} must be a tensor or None")
             values.append(value)
         return self.function(*values)
 
@@ -399,16 +411,31 @@ def _check_width(name: str, width: int) -> None:
     _require(width % WIDTH_MULTIPLE == 0, f"{name} {width} is not a multiple of {WIDTH_MULTIPLE}")
 
 
+_GRAPH_PROBLEMS = {
+    1: "ptr must run from 0 to N without decreasing",
+    2: "crow must run from 0 to len(col) without decreasing",
+    3: "a column index of the adjacency lies outside [0, N)",
+    4: "rows out of range [0, N)",
+}
+
+
 def _check_graph(num_places, ptr, crow, col, values, rows) -> None:
-    """The samples' runs ``ptr``, the CSR ``A`` (N x N) and the rows read of ``A h``."""
+    """The samples' runs ``ptr``, the CSR ``A`` (N x N) and the rows read of ``A h``: every
+    index the kernels follow (one C pass over them)."""
     _require(ptr.dim() == 1 and len(ptr) >= 1, "ptr must be (B + 1,)")
-    _require(int(ptr[0]) == 0 and int(ptr[-1]) == num_places, "ptr must run from 0 to N")
     _require(len(crow) == num_places + 1, "crow must be (N + 1,)")
-    _require(len(col) == len(values) == int(crow[-1]), "col and values must be (crow[-1],)")
-    if len(col):
-        _require(0 <= int(col.min()) and int(col.max()) < num_places, "col out of range")
-    if len(rows):
-        _require(0 <= int(rows.min()) and int(rows.max()) < num_places, "rows out of range")
+    _require(len(col) == len(values), "col and values must have one length")
+    problem = _kernels().check_graph(
+        ptr=ptr,
+        num_graphs=len(ptr) - 1,
+        crow=crow,
+        col=col,
+        num_places=num_places,
+        num_entries=len(col),
+        rows=rows,
+        num_rows=len(rows),
+    )
+    _require(problem == 0, _GRAPH_PROBLEMS.get(problem, "the graph"))
 
 
 # ----------------------------------------------------------------------------------------
@@ -669,6 +696,13 @@ def _gcn_tail_backward(
     num_graphs, depth, width = len(ptr) - 1, activated.shape[1], h2.shape[1]
     _require(grad_pooled.shape == grad_mean.shape == (num_graphs, width), "grad_pooled, grad_mean")
     _require(grad_rows.shape == (len(rows), width), "grad_rows must be (R, C2)")
+    num_places = len(h2)
+    _require(activated.shape == (num_places, depth), "activated must be (N, D)")
+    _require(alpha.shape == mean_weights.shape == (num_places,), "alpha, mean_weights: (N,)")
+    _require(spread.shape == z1.shape and len(z1) == num_places, "z1 and spread: (N, C1)")
+    _require(weight3.shape == (depth, width) and att.shape == (depth,), "weight3, att")
+    _require(weight2.shape == (width, z1.shape[1]), "weight2 must be (C2, C1)")
+    _check_graph(num_places, ptr, crow, col, values, rows)
     kernels = _kernels()
     grad_activated = th.empty_like(activated)
     grad_query, grad_att = h2.new_empty(num_graphs, depth), h2.new_empty(num_graphs, depth)
@@ -741,6 +775,7 @@ def _gcn_tail_setup_context(ctx, inputs, output):
     z1, weight2, _, _, weight3, att, ptr, crow, col, values, rows, slope = inputs
     _, _, _, spread, h2, activated, alpha, mean_weights = output
     ctx.mark_non_differentiable(spread, h2, activated, alpha, mean_weights)
+    ctx.set_materialize_grads(False)  # no zero gradients of those five
     ctx.slope = slope
     ctx.save_for_backward(
         z1, spread, weight2, h2, weight3, att, activated, alpha, mean_weights,
@@ -751,6 +786,12 @@ def _gcn_tail_setup_context(ctx, inputs, output):
 def _gcn_tail_autograd(ctx, grad_pooled, grad_rows, grad_mean, *_):
     z1, spread, weight2, h2, weight3, att, activated, alpha, mean_weights, *graph = (
         ctx.saved_tensors
+    )
+    ptr, rows = graph[0], graph[-1]
+    shapes = ((len(ptr) - 1, h2.shape[1]), (len(rows), h2.shape[1]), (len(ptr) - 1, h2.shape[1]))
+    grad_pooled, grad_rows, grad_mean = (
+        h2.new_zeros(shape) if grad is None else grad
+        for grad, shape in zip((grad_pooled, grad_rows, grad_mean), shapes, strict=True)
     )
     gradients = th.ops.satgraph.gcn_tail_backward(
         grad_pooled, grad_rows, grad_mean,
