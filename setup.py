@@ -1,7 +1,9 @@
 """Build of the optional native kernels; everything else is in setup.cfg.
 
-``sb3_satgraph.policies._native`` holds fused kernels for layer 3's readouts
-(``sb3_satgraph/policies/_native.c``; see ``docs/design.md``, "Native readouts"). It needs
+``sb3_satgraph.policies._native`` holds fused kernels of the policy's last two layers and
+of PPO's minibatch assembly (``sb3_satgraph/policies/_native.c``, registered as
+``torch.library`` ops by ``sb3_satgraph/policies/native.py``; see ``docs/design.md``,
+"Policy: one function, a fast path", "Native kernels"). It needs
 an x86-64 CPU with AVX2 and FMA, a C compiler with OpenMP, and the Python headers. Where
 any of these is missing the build skips it (``optional=True``) and the package runs its
 PyTorch path, which computes the same function.

@@ -64,8 +64,8 @@ def split_decoded_update(policy, tensors, batch: int, repeats: int) -> dict[str,
 
     ``DecodedRollout.batch`` and ``PlaceReadouts``' forward and backward are timed by
     wrapping them; the other parts are what is left of the forward and of the backward.
-    Where the native kernels are built, the "PlaceReadouts" parts are those of
-    ``NativeGCNTail``, which also holds layer 2's GCN.
+    Where the native kernels are built, the "PlaceReadouts" parts are those of the op
+    ``satgraph::gcn_tail``, which also holds layer 2's GCN.
     """
     rollout = DecodedRollout(tensors)
     rng = np.random.default_rng(2)
@@ -82,12 +82,23 @@ def split_decoded_update(policy, tensors, batch: int, repeats: int) -> dict[str,
 
         return timed_call
 
-    # Where the native kernels are built, layer 2's GCN runs inside their function too.
-    readouts = native.NativeGCNTail if native.available() else pooling.PlaceReadouts
-    saved = rollout.batch, readouts.forward, readouts.backward
+    # Where the native kernels are built, layer 2's GCN runs inside their op too
+    # (satgraph::gcn_tail, whose implementations are native's _gcn_tail_forward/backward).
+    if native.available():
+        owner, names = native, ("_gcn_tail_forward", "_gcn_tail_backward")
+        saved = rollout.batch, *(getattr(owner, name) for name in names)
+        for name, label in zip(
+            names, ("PlaceReadouts forward", "PlaceReadouts backward"), strict=True
+        ):
+            setattr(owner, name, wrap(getattr(owner, name), label))
+    else:
+        owner, names = pooling.PlaceReadouts, ("forward", "backward")
+        saved = rollout.batch, *(getattr(owner, name) for name in names)
+        for name, label in zip(
+            names, ("PlaceReadouts forward", "PlaceReadouts backward"), strict=True
+        ):
+            setattr(owner, name, staticmethod(wrap(getattr(owner, name), label)))
     rollout.batch = wrap(rollout.batch, "assembly")
-    readouts.forward = staticmethod(wrap(readouts.forward, "PlaceReadouts forward"))
-    readouts.backward = staticmethod(wrap(readouts.backward, "PlaceReadouts backward"))
     walls = {"forward": 0.0, "backward": 0.0, "clip": 0.0, "step": 0.0}
     policy.set_training_mode(True)
     try:
@@ -115,7 +126,8 @@ def split_decoded_update(policy, tensors, batch: int, repeats: int) -> dict[str,
             walls["step"] += done - clipped
     finally:
         rollout.batch = saved[0]
-        readouts.forward, readouts.backward = staticmethod(saved[1]), staticmethod(saved[2])
+        for name, function in zip(names, saved[1:], strict=True):
+            setattr(owner, name, function if owner is native else staticmethod(function))
     parts = {
         "assembly": timed["assembly"],
         "PlaceReadouts forward": timed["PlaceReadouts forward"],
