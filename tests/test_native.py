@@ -376,6 +376,9 @@ def test_the_ops_refuse_arguments_the_kernels_do_not_take():
     with pytest.raises(ValueError, match="rows out of range"):
         bad = (*graph[:4], th.tensor([0, 8]))
         th.ops.satgraph.readouts(z1, query_rows, weight3, att, *bad, 0.2)
+    with pytest.raises(ValueError, match="the width 12 is not a multiple of 8"):
+        narrow = (weight2[:12], bias2[:12], query_rows, weight3[:, :12], att)
+        th.ops.satgraph.gcn_tail(z1, *narrow, *graph, 0.2)
     with pytest.raises(ValueError, match="column index"):
         bad = (graph[0], graph[1], graph[2].clone().fill_(8), *graph[3:])
         th.ops.satgraph.readouts(z1, query_rows, weight3, att, *bad, 0.2)

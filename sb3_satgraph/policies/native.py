@@ -509,14 +509,16 @@ def _readouts(h, query_rows, weight, att, ptr, crow, col, values, rows, slope):
     return pooled, row_values, mean, activated, alpha, mean_weights
 
 
-def _check_readouts(h, query_rows, weight, att, ptr, crow, col, values, rows) -> None:
+def _check_readouts(shape, query_rows, weight, att, ptr, crow, col, values, rows) -> None:
+    """What the readout kernels assume of ``h`` (of this ``shape``) and the rest."""
+    _require(weight.dim() == 2, "weight must be (D, C)")
     depth, width = weight.shape
-    _require(h.dim() == 2 and h.shape[1] == width, f"h must be (N, {width})")
+    _require(len(shape) == 2 and shape[1] == width, f"h must be (N, {width})")
     _require(query_rows.shape == (len(ptr) - 1, depth), f"query_rows must be (B, {depth})")
     _require(att.shape == (depth,), f"att must be ({depth},)")
     _check_width("the width", width)
     _check_width("the attention width", depth)
-    _check_graph(len(h), ptr, crow, col, values, rows)
+    _check_graph(shape[0], ptr, crow, col, values, rows)
 
 
 # ----------------------------------------------------------------------------------------
@@ -539,7 +541,7 @@ def _readouts_op(
     """Layer 3's readouts of ``h`` (what :class:`~sb3_satgraph.policies.pooling.
     PlaceReadouts` returns), forward only."""
     inputs = [t.contiguous() for t in (h, query_rows, weight, att, ptr, crow, col, values, rows)]
-    _check_readouts(*inputs)
+    _check_readouts(inputs[0].shape, *inputs[1:])
     return _readouts(*inputs, slope)[:3]
 
 
@@ -609,14 +611,15 @@ def _gcn_tail_op(
 def _gcn_tail_forward(
     z1, weight2, bias2, query_rows, weight3, att, ptr, crow, col, values, rows, slope
 ):
-    width1 = z1.shape[1]
     _require(z1.dim() == 2, "z1 must be (N, C1)")
+    width1 = z1.shape[1]
     _require(weight2.dim() == 2 and weight2.shape[1] == width1, f"weight2 must be (C2, {width1})")
     _require(bias2.shape == weight2.shape[:1], "bias2 must be (C2,)")
     _check_width("layer 1's width", width1)
+    h2_shape = (len(z1), len(weight2))
+    _check_readouts(h2_shape, query_rows, weight3, att, ptr, crow, col, values, rows)
     spread = _spread(crow, col, values, z1, None)
     h2 = _matmul(spread, weight2.t(), bias2, relu=True)
-    _check_readouts(h2, query_rows, weight3, att, ptr, crow, col, values, rows)
     outputs = _readouts(h2, query_rows, weight3, att, ptr, crow, col, values, rows, slope)
     pooled, row_values, mean, activated, alpha, mean_weights = outputs
     return pooled, row_values, mean, spread, h2, activated, alpha, mean_weights
@@ -702,6 +705,8 @@ def _gcn_tail_backward(
     _require(spread.shape == z1.shape and len(z1) == num_places, "z1 and spread: (N, C1)")
     _require(weight3.shape == (depth, width) and att.shape == (depth,), "weight3, att")
     _require(weight2.shape == (width, z1.shape[1]), "weight2 must be (C2, C1)")
+    for name, size in (("layer 1's width", z1.shape[1]), ("the width", width), ("depth", depth)):
+        _check_width(name, size)
     _check_graph(num_places, ptr, crow, col, values, rows)
     kernels = _kernels()
     grad_activated = th.empty_like(activated)
