@@ -322,9 +322,9 @@ def gcn_tail_readouts(
     """:func:`place_readouts` of ``h2 = relu(gcn(relu(z1)))``, from the pre-activation
     ``z1`` of the layer before ``gcn``, with gradients, by the op ``satgraph::gcn_tail``
     (:func:`~sb3_satgraph.policies.native.gcn_tail`; check
-    :func:`~sb3_satgraph.policies.native.unusable_reason` first). ``gcn`` is the last
-    layer's but one ``GCNConv``, ``gat`` the last layer's one-head ``GATv2Conv``; ``query``
-    the abstract embeddings before the last layer."""
+    :func:`~sb3_satgraph.policies.native.unusable_reason` first). ``gcn`` is the
+    ``GCNConv`` of the layer before the last, ``gat`` the last layer's one-head
+    ``GATv2Conv``; ``query`` the abstract embeddings before the last layer."""
     weight = gcn.lin.weight
     bias = gcn.bias if gcn.bias is not None else weight.new_zeros(len(weight))
     pooled, row_values, mean = native.gcn_tail(
