@@ -98,9 +98,7 @@ def test_critic_warmup_leaves_the_policy_unchanged_and_trains_the_critic():
     model.learn(2 * 128)  # two rollouts of 2 envs x 64 steps: both warm-up
     assert model.warmup_done == 2
     assert th.equal(_logits(model.policy, obs), logits)
-    changed = {
-        name for name, p in model.policy.named_parameters() if not th.equal(p, before[name])
-    }
+    changed = {name for name, p in model.policy.named_parameters() if not th.equal(p, before[name])}
     assert changed and all("critic" in name or name.startswith("value_net") for name in changed)
     model.learn(128, reset_num_timesteps=False)  # the third rollout moves the policy
     assert not th.equal(_logits(model.policy, obs), logits)
@@ -160,3 +158,35 @@ def test_the_zoo_knows_ppo_anchor_and_its_options():
     parameters = inspect.signature(AnchoredPPO.__init__).parameters
     for name in ("kl_anchor_coef", "critic_warmup_updates", "anchor_path", "n_steps", "clip_range"):
         assert name in parameters
+
+
+def test_satgraph_train_ppo_anchor_anchors_to_the_i_file(tmp_path):
+    import json
+    import subprocess
+    import sys
+    import zipfile
+    from pathlib import Path
+
+    import gymnasium as gym
+
+    env_kwargs = dict(grid_size=5, max_steps=30, num_targets=1)
+    env = make_vec_env(lambda: gym.make("SATGraph-Track-v0", **env_kwargs), n_envs=2)
+    start = tmp_path / "start.zip"
+    PPO(SATGraphPolicy, env, **{**TINY, "policy_kwargs": dict(hidden_dim=16)}).save(start)
+    command = [
+        str(Path(sys.executable).parent / "satgraph-train"),
+        *("--algo", "ppo_anchor", "--env", "SATGraph-Track-v0", "--conf-file", "ppo_anchor"),
+        *("-i", str(start), "-n", "96", "--seed", "1", "-f", str(tmp_path / "logs")),
+        *("--eval-freq", "-1", "--env-kwargs", "grid_size:5", "max_steps:30", "num_targets:1"),
+        *("-params", "n_envs:2", "n_steps:16", "batch_size:32", "n_epochs:1"),
+        "critic_warmup_updates:1",
+    ]
+    done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    # Three rollouts: the first trains the critic only, the next ones log the anchor term.
+    assert "anchor_kl" in done.stdout and "critic_warmup" in done.stdout
+    run = tmp_path / "logs" / "ppo_anchor" / "SATGraph-Track-v0_1"
+    with zipfile.ZipFile(run / "SATGraph-Track-v0.zip") as archive:
+        data = json.loads(archive.read("data"))
+    assert data["anchor_path"] == str(start) and data["kl_anchor_coef"] == 0.2
+    assert data["warmup_done"] == 1 and "anchor_policy" not in data

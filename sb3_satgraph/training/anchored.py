@@ -170,7 +170,9 @@ class AnchoredPPO(PPO):
             self.anchor_policy = self.build_anchor()
         with th.no_grad():
             logits = self._actor_logits(self.policy, observations)
-            return categorical_kl(self._actor_logits(self.anchor_policy, observations), logits).mean()
+            return categorical_kl(
+                self._actor_logits(self.anchor_policy, observations), logits
+            ).mean()
 
     @staticmethod
     def _actor_logits(policy: Any, observations: Any) -> th.Tensor:

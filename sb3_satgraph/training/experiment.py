@@ -134,7 +134,9 @@ class SATGraphExperimentManager(ExperimentManager):
         file (a resumed checkpoint keeps the path it was saved with).
         """
         if self.trust_pickle:
-            return _anchored_to(super()._load_pretrained_agent(hyperparams, env), self.trained_agent)
+            return _anchored_to(
+                super()._load_pretrained_agent(hyperparams, env), self.trained_agent
+            )
         print("Loading pretrained agent")
         hyperparams.pop("policy", None)
         hyperparams.pop("policy_kwargs", None)
