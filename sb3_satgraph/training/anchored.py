@@ -184,7 +184,7 @@ class AnchoredPPO(PPO):
         named = [p for p in self.policy.parameters() if p.requires_grad]
         logits = self._actor_logits(self.policy, observations)
         grads = th.autograd.grad(logits.sum(), named, allow_unused=True)
-        return [p for p, g in zip(named, grads) if g is None]
+        return [p for p, g in zip(named, grads, strict=True) if g is None]
 
     def _evaluate(self, observations: Any, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         """``policy.evaluate_actions`` step by step, keeping the action logits."""
