@@ -63,7 +63,7 @@ def _problem(counts, width, depth, seed=0):
 
 
 def _by_pytorch(z1, weight2, bias2, query_rows, weight3, att, segments, slope, adjacency, rows):
-    """What NativeGCNTail computes, by the package's PyTorch path."""
+    """What satgraph::gcn_tail computes, by the package's PyTorch path."""
     spread = adjacency.to(z1.dtype) @ th.relu(z1)
     h2 = th.relu(F.linear(spread, weight2, bias2))
     return PlaceReadouts.apply(h2, query_rows, weight3, att, segments, slope, adjacency, rows)

@@ -82,10 +82,10 @@ int satgraph_check_graph(const int64_t *ptr, int64_t B, const int64_t *crow, con
     if (crow[0] != 0 || crow[N] != nnz) return 2;
     for (int64_t j = 0; j < N; ++j)
         if (crow[j + 1] < crow[j]) return 2;
-    int64_t bad = 0;
-    for (int64_t e = 0; e < nnz; ++e) bad |= (uint64_t)col[e] >= (uint64_t)N;
+    int64_t bad = 0; /* signed compares without branches: the loop vectorises */
+    for (int64_t e = 0; e < nnz; ++e) bad |= (col[e] < 0) | (col[e] >= N);
     if (bad) return 3;
-    for (int64_t r = 0; r < R; ++r) bad |= (uint64_t)rows[r] >= (uint64_t)N;
+    for (int64_t r = 0; r < R; ++r) bad |= (rows[r] < 0) | (rows[r] >= N);
     return bad ? 4 : 0;
 }
 
