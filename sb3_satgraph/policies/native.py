@@ -540,6 +540,10 @@ def _readouts_op(
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
     """Layer 3's readouts of ``h`` (what :class:`~sb3_satgraph.policies.pooling.
     PlaceReadouts` returns), forward only."""
+    return _readouts_checked(h, query_rows, weight, att, ptr, crow, col, values, rows, slope)
+
+
+def _readouts_checked(h, query_rows, weight, att, ptr, crow, col, values, rows, slope):
     inputs = [t.contiguous() for t in (h, query_rows, weight, att, ptr, crow, col, values, rows)]
     _check_readouts(inputs[0].shape, *inputs[1:])
     return _readouts(*inputs, slope)[:3]
@@ -564,19 +568,18 @@ def readouts(h, query_rows, weight, att, segments, slope, adjacency, rows):
     the leaky-ReLU slope, the symmetric block-diagonal CSR ``A`` and ``rows`` ``(R,)``;
     returns the attention-pooled ``(B, C)``, ``(A h)`` at ``rows`` ``(R, C)`` and
     ``mean_i (A h)_i`` ``(B, C)``.
+
+    Eager and without gradients (a decision), the op's implementation is called directly:
+    the dispatcher's round trip through Python costs tens of microseconds, about 1 % of a
+    decision. Traced (``torch.compile``, export) or with gradients, the op runs.
     """
-    return th.ops.satgraph.readouts(
-        h,
-        query_rows,
-        weight,
-        att,
-        segments.ptr,
-        adjacency.crow_indices(),
-        adjacency.col_indices(),
-        adjacency.values(),
-        rows,
-        float(slope),
-    )
+    graph = adjacency.crow_indices(), adjacency.col_indices(), adjacency.values()
+    args = (h, query_rows, weight, att, segments.ptr, *graph, rows, float(slope))
+    if th.compiler.is_compiling() or (
+        th.is_grad_enabled() and any(t.requires_grad for t in (h, query_rows, weight, att))
+    ):
+        return th.ops.satgraph.readouts(*args)
+    return _readouts_checked(*args)
 
 
 # ----------------------------------------------------------------------------------------
