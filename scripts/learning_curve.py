@@ -11,7 +11,15 @@ wall-clock since the run's first file was written. Validation episodes use base 
 ``--seed`` (default 424242), which neither training nor the ``heldout-*`` results
 (base seed 1000) use. The planners' J-bar on the same episodes are horizontal lines.
 ``--point LABEL=MODEL.zip@SECONDS`` adds a finished model at a known wall-clock. Writes
-``docs/figures/learning_curve_<task>.png`` and ``.csv``.
+``docs/figures/learning_curve_<task><suffix>.png`` and ``.csv`` (``--suffix``, default none).
+
+``--x steps`` places each PPO checkpoint at its step count instead (a ``--point`` at the
+number after ``@``; imitation rounds at 0), for runs that were resumed or shared the
+machine unevenly, where wall-clock would mislead:
+
+    python scripts/learning_curve.py --task track --x steps --suffix _anchor \
+        --run "anchored=RUN" --run "ppo_finetune=RUN" \
+        --point "start=sb3_satgraph/models/hetero-track.zip@0" --episodes 20
 """
 
 from __future__ import annotations
@@ -46,6 +54,12 @@ def checkpoints(folder: Path) -> list[tuple[Path, float]]:
     return sorted(((p, p.stat().st_mtime - start) for p in found), key=lambda item: item[1])
 
 
+def ppo_steps(path: Path) -> int:
+    """The PPO steps of a checkpoint ``rl_model_<n>_steps.zip``; 0 for an imitation round."""
+    match = re.fullmatch(r"rl_model_(\d+)_steps\.zip", path.name)
+    return int(match.group(1)) if match else 0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--task", choices=sorted(METRIC), default="sat")
@@ -62,6 +76,8 @@ def main() -> None:
     parser.add_argument("--planners", default="greedy,nbv3")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default=str(ROOT / "results" / "learning-curve"))
+    parser.add_argument("--x", choices=("wall-clock", "steps"), default="wall-clock")
+    parser.add_argument("--suffix", default="", help="added to the figure's file names")
     args = parser.parse_args()
 
     metric = METRIC[args.task]
@@ -71,7 +87,10 @@ def main() -> None:
         label, sep, folder = item.partition("=")
         if not sep:
             parser.error(f"--run expects LABEL=FOLDER, got {item!r}")
-        runs.append((label, checkpoints(Path(folder))))
+        found = checkpoints(Path(folder))
+        if args.x == "steps":
+            found = sorted(((p, float(ppo_steps(p))) for p, _ in found), key=lambda i: i[1])
+        runs.append((label, found))
     for item in args.point:
         label, sep, rest = item.partition("=")
         path, at, seconds = rest.rpartition("@")
@@ -90,28 +109,35 @@ def main() -> None:
         progress=True,
     )
     means = result.episodes.groupby("agent")[metric].mean()
+    x_column = "wall_clock_s" if args.x == "wall-clock" else "ppo_steps"
     rows = [
-        {"run": label, "model": str(p), "wall_clock_s": t, metric: means[str(p)]}
+        {"run": label, "model": str(p), x_column: t, metric: means[str(p)]}
         for label, found in runs
         for p, t in found
     ]
     table = pd.DataFrame(rows)
     figures = ROOT / "docs" / "figures"
     figures.mkdir(parents=True, exist_ok=True)
-    table.to_csv(figures / f"learning_curve_{args.task}.csv", index=False)
+    name = f"learning_curve_{args.task}{args.suffix}"
+    table.to_csv(figures / f"{name}.csv", index=False)
 
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for label, group in table.groupby("run", sort=False):
-        ax.plot(group["wall_clock_s"] / 60, group[metric], marker="o", ms=3, label=label)
+        scale = 60 if args.x == "wall-clock" else 1000
+        ax.plot(group[x_column] / scale, group[metric], marker="o", ms=3, label=label)
     for planner, style in zip(args.planners.split(","), ("--", ":", "-."), strict=False):
         ax.axhline(means[planner], color="grey", ls=style, label=planner)
-    ax.set_xlabel("training wall-clock on this machine (minutes; 2 cores, shared with other jobs)")
+    ax.set_xlabel(
+        "training wall-clock on this machine (minutes; 2 cores, shared with other jobs)"
+        if args.x == "wall-clock"
+        else "PPO steps (thousands)"
+    )
     ax.set_ylabel("J-bar (higher is better)" if metric == "jbar" else "entropy decrease")
     ax.set_title(f"{scenario}: {args.episodes} validation episodes (base seed {args.seed})")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(figures / f"learning_curve_{args.task}.png", dpi=120)
+    fig.savefig(figures / f"{name}.png", dpi=120)
     print(table.to_string(index=False))
     print({p: round(float(means[p]), 4) for p in args.planners.split(",")})
 
