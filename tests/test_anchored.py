@@ -99,7 +99,10 @@ def test_critic_warmup_leaves_the_policy_unchanged_and_trains_the_critic():
     assert model.warmup_done == 2
     assert th.equal(_logits(model.policy, obs), logits)
     changed = {name for name, p in model.policy.named_parameters() if not th.equal(p, before[name])}
-    assert changed and all("critic" in name or name.startswith("value_net") for name in changed)
+    critic = {id(p) for p in model._critic_only_parameters(obs)}
+    named = dict(model.policy.named_parameters())
+    assert changed and all(id(named[name]) in critic for name in changed)
+    assert "value_net.weight" in changed  # SB3's value head is among the critic's
     model.learn(128, reset_num_timesteps=False)  # the third rollout moves the policy
     assert not th.equal(_logits(model.policy, obs), logits)
 
