@@ -8,14 +8,17 @@
 # --resume RUN_FOLDER keeps anchoring to the cloned model). Against ppo_finetune.yml: three
 # times the step size (3e-4), twice the clip (0.2) and 10 epochs, with target_kl only a
 # loose guard (0.05) -- ppo_finetune's 1e-4 / 0.1 / 0.01 moved the policy by an approx_kl of
-# 0.0006-0.002 per update. What keeps the larger steps from walking away from the cloned
-# policy is kl_anchor_coef * KL(pi_anchor || pi) in the loss (the drift of the whole run,
-# where PPO's clip bounds one update). critic_warmup_updates: the first 2 rollouts train
+# 0.0004-0.002 per update (median 0.0007; this recipe 0.0038). What keeps the larger steps
+# from walking away from the cloned policy is kl_anchor_coef * KL(pi_anchor || pi) in the
+# loss (the drift of the whole run, where PPO's clip bounds one update). critic_warmup_updates: the first 2 rollouts train
 # only the critic (the policy is unchanged), so it fits PPO's returns before the policy
 # moves on its advantages. env_kwargs, policy_kwargs and gamma are ppo_finetune.yml's, so
 # a model of satgraph-imitate --conf-file ppo_finetune fine-tunes with either.
 # --env-kwargs replaces env_kwargs: repeat observation_channels and reward_scale with it.
-# Measured effect: docs/benchmarks.md, "PPO that moves the cloned policy".
+# Measured on hetero-track (docs/benchmarks.md, "PPO that moves the cloned policy"): +0.009
+# [+0.001, +0.018] J-bar over the cloned start after 120k steps, +0.008 [+0.001, +0.014]
+# after 240k (60 heldout-track episodes), but not clearly ahead of ppo_finetune.yml for the
+# same steps (+0.005 [-0.004, +0.015]).
 
 SATGraph-v0:
   policy: 'SATGraphPolicy'
