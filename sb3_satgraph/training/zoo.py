@@ -36,7 +36,7 @@ def default_config(algo: str) -> Path:
 
 def resolve_config(conf: str) -> Path:
     """A zoo config given as a path, or as the name of one of the package's configs
-    (``ppo``, ``ppo_mask``, ``ppo_finetune``)."""
+    (``ppo``, ``ppo_mask``, ``ppo_finetune``, ``ppo_anchor``)."""
     path = Path(conf)
     if path.is_file():
         return path
