@@ -104,7 +104,10 @@ def test_critic_warmup_leaves_the_policy_unchanged_and_trains_the_critic():
     assert changed and all(id(named[name]) in critic for name in changed)
     assert "value_net.weight" in changed  # SB3's value head is among the critic's
     model.learn(128, reset_num_timesteps=False)  # the third rollout moves the policy
-    assert not th.equal(_logits(model.policy, obs), logits)
+    moved = _logits(model.policy, obs)
+    assert not th.equal(moved, logits) and model.warmup_done == 2
+    model.learn(128)  # a fresh run warms its critic up again
+    assert model.warmup_done == 1 and th.equal(_logits(model.policy, obs), moved)
 
 
 def test_with_no_anchor_and_no_warmup_the_updates_are_ppos():

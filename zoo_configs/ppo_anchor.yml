@@ -15,10 +15,10 @@
 # moves on its advantages. env_kwargs, policy_kwargs and gamma are ppo_finetune.yml's, so
 # a model of satgraph-imitate --conf-file ppo_finetune fine-tunes with either.
 # --env-kwargs replaces env_kwargs: repeat observation_channels and reward_scale with it.
-# Measured on hetero-track (docs/benchmarks.md, "PPO that moves the cloned policy"): +0.009
-# [+0.001, +0.018] J-bar over the cloned start after 120k steps, +0.008 [+0.001, +0.014]
-# after 240k (60 heldout-track episodes), but not clearly ahead of ppo_finetune.yml for the
-# same steps (+0.005 [-0.004, +0.015]).
+# Measured on hetero-track (docs/benchmarks.md, "PPO that moves the cloned policy"; 100
+# heldout-track episodes): +0.007 [+0.001, +0.014] J-bar over the cloned start after 120k
+# steps, +0.010 [+0.005, +0.015] after 240k, but level with ppo_finetune.yml run for the
+# same steps (+0.000 [-0.006, +0.007], +0.002 [-0.004, +0.009]).
 
 SATGraph-v0:
   policy: 'SATGraphPolicy'

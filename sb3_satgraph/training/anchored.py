@@ -101,7 +101,8 @@ class AnchoredPPO(PPO):
     anchor_policy : SATGraphPolicy or None
         The frozen anchor (built by :meth:`build_anchor`); not saved with the model.
     warmup_done : int
-        Rollouts of critic warm-up done so far (saved, so a resumed run does not repeat it).
+        Rollouts of critic warm-up done in this run (saved, so a resumed run does not
+        repeat it; a fresh ``learn`` call starts it at 0).
 
     Raises
     ------
@@ -159,10 +160,29 @@ class AnchoredPPO(PPO):
             parameter.requires_grad_(False)
         return anchor
 
-    def learn(self, *args: Any, **kwargs: Any) -> AnchoredPPO:
+    def learn(
+        self,
+        total_timesteps: int,
+        callback: Any = None,
+        log_interval: int = 1,
+        tb_log_name: str = "PPO",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> AnchoredPPO:
+        """PPO's ``learn``; a fresh run (``reset_num_timesteps``) starts its critic
+        warm-up again, a continued one (``--resume``) goes on with the count it saved."""
+        if reset_num_timesteps:
+            self.warmup_done = 0
         if self.anchor_policy is None and self.kl_anchor_coef > 0:
             self.anchor_policy = self.build_anchor()
-        return super().learn(*args, **kwargs)
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
 
     def anchor_kl(self, observations: Any) -> th.Tensor:
         """Mean ``KL(pi_anchor || pi)`` over a batch of observations (no gradient)."""

@@ -221,11 +221,12 @@ class SATGraphExperimentManager(ExperimentManager):
 
 
 def _anchored_to(model: BaseAlgorithm, path: str) -> BaseAlgorithm:
-    """``model`` with ``anchor_path = path`` if it is an AnchoredPPO without one."""
+    """``model`` with ``anchor_path`` set to ``path`` (made absolute, so a resumed run
+    finds it from any folder) if it is an AnchoredPPO without one."""
     from sb3_satgraph.training.anchored import AnchoredPPO
 
     if isinstance(model, AnchoredPPO) and model.anchor_path is None:
-        model.anchor_path = path
+        model.anchor_path = os.path.abspath(path)
     return model
 
 
