@@ -18,7 +18,7 @@
 # Measured on hetero-track (docs/benchmarks.md, "PPO that moves the cloned policy"; 100
 # heldout-track episodes): +0.007 [+0.001, +0.014] J-bar over the cloned start after 120k
 # steps, +0.010 [+0.005, +0.015] after 240k, but level with ppo_finetune.yml run for the
-# same steps (+0.000 [-0.006, +0.007], +0.002 [-0.004, +0.009]).
+# same steps (+0.001 [-0.006, +0.007], +0.002 [-0.004, +0.008]).
 
 SATGraph-v0:
   policy: 'SATGraphPolicy'
