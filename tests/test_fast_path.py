@@ -15,7 +15,7 @@ import pytest
 import torch as th
 
 from sb3_satgraph.envs import SATGraphEnv
-from sb3_satgraph.policies import SATGraphNetwork, decode_observation
+from sb3_satgraph.policies import SATGraphNetwork, decode_observation, native
 from sb3_satgraph.policies.networks import MASKED_LOGIT
 from sb3_satgraph.pretrained import available_models, load_pretrained
 
@@ -109,37 +109,93 @@ def test_shipped_models_give_the_same_logits_and_values(name):
         th.testing.assert_close(values, value_net(fast[1]), atol=1e-4, rtol=1e-4)
 
 
-@pytest.mark.parametrize("gnn", ["hetero", "gcn", "static_attention"])
-@pytest.mark.parametrize("abstract_input", ["constant", "pooled"])
-@pytest.mark.parametrize("heads", [1, 2])
-def test_gradients_match_the_reference(gnn, abstract_input, heads):
-    th.manual_seed(3)
-    meta = {"task": "sat", "observation_channels": ["belief_mass", "view_gain"]}
-    obs = _observations(meta, 11, "cluttered", n=6)
-    network = SATGraphNetwork(
-        gnn, hidden_dim=16, heads=heads, in_dim=8, abstract_input=abstract_input
-    )
-    mask = obs["action_mask"] > 0.5
-    grads = []
-    for path in (network.forward, network.reference):
-        network.zero_grad()
-        logits, latent = path(decode_observation(obs))
-        loss = th.log_softmax(logits, -1)[:, 0].sum() + latent.square().sum()
-        loss.backward()
-        grads.append(
-            {n: p.grad.clone() for n, p in network.named_parameters() if p.grad is not None}
-        )
-        if path == network.forward:
-            outputs = logits.detach(), latent.detach()
-        else:
-            _compare(outputs, (logits.detach(), latent.detach()), mask)
-    fast, reference = grads
+WIDTHS = (8, 16, 24, 40, 64, 96, 128, 48)
+#: Depth x heads for both attention encoders, each with another width and abstract input,
+#: and every depth of the GCN ablation.
+ARCHITECTURES = [
+    (gnn, layers, heads, WIDTHS[(layers + 3 * heads + (gnn == "hetero")) % len(WIDTHS)])
+    for gnn in ("hetero", "static_attention")
+    for layers in (2, 3, 4, 5)
+    for heads in (1, 2, 3, 4)
+] + [("gcn", layers, 1, WIDTHS[layers]) for layers in (1, 2, 3, 4, 5)]
+
+
+def _gradients_of(network, path, obs):
+    network.zero_grad()
+    logits, latent = path(decode_observation(obs))
+    loss = th.log_softmax(logits, -1)[:, 0].sum() + latent.square().sum()
+    loss.backward()
+    grads = {n: p.grad.clone() for n, p in network.named_parameters() if p.grad is not None}
+    return (logits.detach(), latent.detach()), grads
+
+
+def _assert_same_gradients(fast, reference):
     assert fast.keys() == reference.keys()
     for name in fast:
         # float32 sums in another order: within 1e-5 of the largest entry of the gradient
         scale = max(1.0, float(reference[name].abs().max()))
         gap = float((fast[name] - reference[name]).abs().max())
         assert gap <= 1e-5 * scale, f"{name}: gradients differ by {gap:.2e} (scale {scale:.1f})"
+
+
+@pytest.mark.parametrize(
+    "gnn, num_layers, heads, hidden_dim", ARCHITECTURES, ids=lambda v: str(v)
+)
+def test_gradients_match_the_reference(gnn, num_layers, heads, hidden_dim):
+    th.manual_seed(num_layers + 10 * heads + hidden_dim)
+    meta = {"task": "sat", "observation_channels": ["belief_mass", "view_gain"]}
+    obs = _observations(meta, 11, "cluttered", n=6)
+    network = SATGraphNetwork(
+        gnn,
+        hidden_dim=hidden_dim,
+        heads=heads,
+        in_dim=8,
+        abstract_input=("constant", "pooled")[(num_layers + heads) % 2],
+        num_layers=num_layers,
+    )
+    assert len(network.encoder.layers) == num_layers
+    mask = obs["action_mask"] > 0.5
+    outputs, fast = _gradients_of(network, network.forward, obs)
+    reference_outputs, reference = _gradients_of(network, network.reference, obs)
+    _compare(outputs, reference_outputs, mask)
+    _assert_same_gradients(fast, reference)
+    # Every parameter takes part: a layer skipped or fed stale rows would lose gradients.
+    assert fast.keys() == {n for n, _ in network.named_parameters()}
+
+
+@pytest.mark.skipif(not native.available(), reason="the native kernels are not built")
+@pytest.mark.parametrize("num_layers", [2, 3, 4, 5])
+@pytest.mark.parametrize("hidden_dim", [16, 48, 128])
+def test_native_and_torch_kernels_train_the_same_function(num_layers, hidden_dim):
+    th.manual_seed(num_layers * hidden_dim)
+    obs = _observations({"task": "sat"}, 11, "cluttered", n=6)
+    network = SATGraphNetwork("hetero", hidden_dim=hidden_dim, num_layers=num_layers)
+    mask = obs["action_mask"] > 0.5
+    results = {}
+    for kernels in ("native", "torch"):
+        network.encoder.kernels = kernels
+        results[kernels] = _gradients_of(network, network.forward, obs)
+    _, reference = _gradients_of(network, network.reference, obs)
+    _compare(results["native"][0], results["torch"][0], mask)
+    _assert_same_gradients(results["native"][1], results["torch"][1])
+    _assert_same_gradients(results["native"][1], reference)
+
+
+def test_kernels_native_refuses_what_it_cannot_run():
+    if native.available():
+        SATGraphNetwork("hetero", hidden_dim=32, kernels="native")  # accepted
+    with pytest.raises(ValueError, match="kernels='native'"):
+        SATGraphNetwork("hetero", hidden_dim=24 if native.available() else 64, kernels="native")
+    with pytest.raises(ValueError, match="kernels='native'.*heads"):
+        SATGraphNetwork("hetero", hidden_dim=32, heads=2, kernels="native")
+    with pytest.raises(ValueError, match="kernels must be one of"):
+        SATGraphNetwork(kernels="fast")
+
+
+@pytest.mark.parametrize("bad", [0, 9, 2.0, True, "3"])
+def test_bad_num_layers_raises(bad):
+    with pytest.raises(ValueError, match="num_layers"):
+        SATGraphNetwork(num_layers=bad)
 
 
 def test_a_robot_without_neighbours_gets_no_attention():

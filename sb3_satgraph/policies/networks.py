@@ -5,34 +5,28 @@ to what the heads read: the embeddings of the robot's neighbours, the mean of th
 embeddings and the abstract node's embedding; :class:`SATGraphNetwork` scores the
 neighbours from them and builds the critic's input.
 
-Each encoder has two paths that compute the same function from the same parameters:
+The network is defined once, by its PyG layers: ``num_layers`` ``HeteroConv`` layers of a
+``GCNConv`` between places and a bipartite ``GATv2Conv`` into the abstract node (from the
+robot's neighbours in every layer but the last, from every place in the last). Each
+encoder's ``reference`` runs those layers as PyG designed them. Its ``forward`` (what
+training and acting use) is one loop over the same layers that computes the same function
+with less work, through a few named steps, each an identity of the layers' maths:
 
-* ``reference`` runs the PyG layers as designed (``HeteroConv`` over ``GCNConv`` and
-  bipartite ``GATv2Conv``) and returns every place embedding;
-* ``forward`` (what training and acting use) does less work for the same outputs, which is
-  where a laptop's SGD time goes (``benchmarks/profile_policy.py``):
+* :func:`_gcn_pre_activation`: a GCN layer as ``(A h) W^T + b``, the sparse product on
+  the layer's input; in the first layer ``[A x, 1]`` depends on the observation alone, so
+  it is formed once per rollout (:meth:`SATGraphNetwork.observation_terms`) and the bias
+  rides in the weight (:func:`_first_gcn_layer`);
+* :func:`_neighbour_attention`: the attention from the robot's ``K`` neighbours as dense
+  ``(B, K)`` tensors;
+* :func:`_last_layer_readouts`: the last layer's GCN output is read only at the
+  neighbours and as its mean over the places, so only those rows of ``A h`` are formed,
+  and its attention from every place is fused with them
+  (:class:`~sb3_satgraph.policies.pooling.PlaceReadouts`);
+* where the native kernels take the arguments (``kernels``, :mod:`~sb3_satgraph.policies.native`),
+  the last hidden GCN layer and those readouts run as one fused operator.
 
-  - a GCN layer is ``(A h) W^T + b`` rather than ``A (h W^T) + b``: the product with the
-    sparse ``A`` runs on the narrow input of layer 1 (6-9 columns, not 64), and the bias
-    rides in the matrix product;
-  - layer 1's ``A x`` reads only the observation (:meth:`SATGraphNetwork.observation_terms`):
-    it is formed as ``[A x, 1]``, so the bias is a column of the weight, and a decoded
-    rollout forms it once for every epoch (``GraphRolloutBuffer``);
-  - the last GCN layer is linear and only its rows at the robot's neighbours and its mean
-    over the places are read, so ``W`` multiplies ``4 + 1`` rows per sample instead of
-    every place (``mean(A h) W^T + b = mean((A h) W^T + b)``), and those ``A h`` rows and
-    that mean are formed from ``h`` directly, without ``A h`` at every place
-    (:class:`~sb3_satgraph.policies.pooling.PlaceReadouts`);
-  - the neighbours' attention (at most 4 keys per sample) runs on dense ``(B, 4)``
-    tensors, transforming only the neighbours, instead of a scatter softmax;
-  - layer 3's attention from every place (one head) and that GCN readout are one
-    autograd function with a hand-written backward, and sums over a sample's places are
-    CSR products (:mod:`~sb3_satgraph.policies.pooling`);
-  - where the native kernels are built (:mod:`~sb3_satgraph.policies.native`), training
-    runs layer 2's GCN and layer 3's readouts in C from layer 1's pre-activation
-    (``NativeGCNTail``), and acting runs layer 3's readouts in C.
-
-``tests/test_fast_path.py`` checks that both paths agree to 1e-5 on shipped models.
+``tests/test_fast_path.py`` holds ``forward`` to ``reference`` (outputs and gradients) for
+depths, widths and heads, and on every shipped model.
 """
 
 from __future__ import annotations
@@ -80,7 +74,13 @@ GNN_TYPES = ("hetero", "gcn", "static_attention")
 ABSTRACT_INPUTS = ("constant", "pooled")
 #: The columns of the constant abstract row that the attention reads: ``is_abstract``.
 CONSTANT_QUERY_COLUMNS = slice(IS_ABSTRACT, IS_ABSTRACT + 1)
+#: The thesis's depth, the default of ``num_layers``; :data:`MAX_LAYERS` bounds it.
 NUM_LAYERS = 3
+MAX_LAYERS = 8
+#: Where the last layers run: ``"auto"`` (the native kernels where they take the
+#: arguments, PyTorch elsewhere), ``"native"`` (refuse, with the reason, where they do not)
+#: or ``"torch"`` (never). Both compute the same function.
+KERNELS = ("auto", "native", "torch")
 #: Logit of a masked direction: -inf would make 0 * log(0) = NaN in the entropy term.
 MASKED_LOGIT = -1e8
 
@@ -203,6 +203,26 @@ def _global_attention(
     return _attention_output(gat, messages, query)
 
 
+def _native_reason(h: th.Tensor, gat: GATv2Conv, adjacency: th.Tensor) -> str | None:
+    """Why the native kernels cannot run the last layers on these arguments (None: they
+    can)."""
+    if gat.heads != 1:
+        return f"the native kernels fuse one attention head, this network has heads={gat.heads}"
+    reason_of = getattr(native, "unusable_reason", None)  # TODO(lead): drop the shim
+    if reason_of is None:
+        return None if native.usable(h, gat.lin_l.weight, adjacency) else "unusable"
+    return reason_of(h, gat.lin_l.weight, adjacency)
+
+
+def _require_native(gat: GATv2Conv, hidden_dim: int) -> None:
+    """Refuse ``kernels="native"`` up front where this build or these widths cannot."""
+    probe = th.zeros(1, hidden_dim)
+    adjacency = gcn_adjacency(th.zeros(2, 0, dtype=th.long), 1)
+    reason = _native_reason(probe, gat, adjacency)
+    if reason is not None:
+        raise ValueError(f"kernels='native': {reason}")
+
+
 def _attention_scores(gat: GATv2Conv, activated: th.Tensor) -> th.Tensor:
     """``att . activated`` per head: one matrix-vector product when there is one head."""
     if gat.heads == 1:
@@ -230,20 +250,106 @@ def _mean_per_sample(rows: th.Tensor, batch: th.Tensor, num_graphs: int) -> th.T
     return sums / counts.view(-1, *[1] * (rows.dim() - 1))
 
 
+def _gcn_pre_activation(conv: GCNConv, adjacency: th.Tensor, h: th.Tensor) -> th.Tensor:
+    """A GCN layer before its ReLU, ``(A h) W^T + b``: the sparse product runs on the
+    layer's input, which is at most as wide as its output in this network."""
+    return _gcn_linear(conv, _gcn_spread(adjacency, h))
+
+
+def _first_gcn_layer(
+    conv: GCNConv, spread: th.Tensor, neighbors: th.Tensor
+) -> tuple[th.Tensor, th.Tensor]:
+    """The first GCN layer from ``[A x, 1]`` (:func:`spread_with_ones`), which reads only
+    the observation: its pre-activation at every place, and its output at the robot's
+    neighbours ``(B, K, d)``, the next attention's keys.
+
+    The keys are formed from the neighbours' rows of ``[A x, 1]`` rather than gathered
+    from the output: the gather's backward would scatter into a place-sized gradient.
+    """
+    weight = _weight_with_bias(conv)
+    keys = th.relu(F.linear(_gather_rows(spread, neighbors), weight))
+    return _narrow_linear(spread, weight), keys
+
+
+class _Graph:
+    """What every layer of the fast path reads of a decoded batch."""
+
+    def __init__(self, data: HeteroData) -> None:
+        self.adjacency = data[PLACE_TO_PLACE].adjacency
+        self.batch = data[PLACE].batch
+        self.neighbors = data.neighbor_index
+        self.no_key = ~data.neighbor_mask.unsqueeze(-1)
+        self.segments = place_segments(data)
+
+
+def _last_layer_readouts(
+    layer: HeteroConv, h: th.Tensor, abstract: th.Tensor, graph: _Graph, use_native: bool
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """The last layer, read where the heads read it: its GCN output at the neighbours
+    ``(B, K, d)`` and as the mean over each sample's places ``(B, d)``, and the abstract
+    node after its attention from every place ``(B, d)``.
+
+    ``mean_i ((A h) W^T + b)_i = (mean_i (A h)_i) W^T + b``, so ``W`` multiplies ``K + 1``
+    rows per sample, and those rows of ``A h`` are formed from ``h`` directly. One
+    attention head is fused with them (:func:`place_readouts`); several heads run PyG's
+    scatter softmax densely (:func:`_global_attention`).
+    """
+    gat, gcn = layer.convs[PLACE_TO_ABSTRACT], layer.convs[PLACE_TO_PLACE]
+    rows, segments = graph.neighbors.reshape(-1), graph.segments
+    if gat.heads == 1 and (h.requires_grad or use_native):
+        messages, rows, mean = place_readouts(gat, h, abstract, graph.adjacency, rows, segments)
+        abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
+    else:
+        # Acting without the native kernels (one sparse product is fewer small operations
+        # at batch 1-8 than PlaceReadouts), and several heads.
+        if gat.heads == 1:
+            messages = place_attention_pool(gat, h, abstract, segments)
+            abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
+        else:
+            abstract = _global_attention(gat, h, graph.batch, abstract)
+        spread = _gcn_spread(graph.adjacency, h)
+        rows, mean = spread.index_select(0, rows), segments.mean(spread)
+    neighbor_rows = _gcn_linear(gcn, rows).view(*graph.neighbors.shape, -1)
+    return neighbor_rows, _gcn_linear(gcn, mean), abstract
+
+
+def _fused_tail_readouts(
+    hidden: HeteroConv, last: HeteroConv, z: th.Tensor, abstract: th.Tensor, graph: _Graph
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """:func:`_last_layer_readouts` of ``relu(gcn(relu(z)))``, ``hidden``'s GCN applied to
+    the pre-activation ``z`` of its input, by one native operator
+    (:func:`~sb3_satgraph.policies.pooling.gcn_tail_readouts`): it applies both ReLUs
+    inside passes it makes anyway and keeps neither activation."""
+    gat, gcn = last.convs[PLACE_TO_ABSTRACT], last.convs[PLACE_TO_PLACE]
+    messages, rows, mean = gcn_tail_readouts(
+        hidden.convs[PLACE_TO_PLACE],
+        gat,
+        z,
+        abstract,
+        graph.adjacency,
+        graph.neighbors.reshape(-1),
+        graph.segments,
+    )
+    abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
+    neighbor_rows = _gcn_linear(gcn, rows).view(*graph.neighbors.shape, -1)
+    return neighbor_rows, _gcn_linear(gcn, mean), abstract
+
+
 class HeteroGraphEncoder(nn.Module):
     """Place nodes with GCNConv, the abstract node with GATv2Conv (thesis Figure 4.3).
 
-    Layers 1 and 2: ``place -> place`` GCNConv and ``robot's neighbours -> abstract``
-    GATv2Conv; layer 3: ``place -> place`` GCNConv and ``every place -> abstract``
-    GATv2Conv. With ``local_attention=False`` (the static-attention ablation) layers 1 and
-    2 do not update the abstract node, so layer 3's attention query is always the same.
+    Every layer but the last: ``place -> place`` GCNConv and ``robot's neighbours ->
+    abstract`` GATv2Conv; the last layer: ``place -> place`` GCNConv and ``every place ->
+    abstract`` GATv2Conv; a ReLU after every layer but the last. With
+    ``local_attention=False`` (the static-attention ablation) the layers before the last
+    do not update the abstract node, so the last attention's query is its input row.
 
     Parameters
     ----------
     hidden_dim : int
         Width of every embedding.
     local_attention : bool
-        Keep the neighbour -> abstract attention of layers 1 and 2.
+        Keep the neighbour -> abstract attention of the layers before the last.
     heads : int
         Attention heads of every GATv2Conv (averaged, so the width stays ``hidden_dim``).
     in_dim : int
@@ -251,6 +357,10 @@ class HeteroGraphEncoder(nn.Module):
     abstract_dim : int, optional
         Columns of the abstract node's input row (``in_dim`` unless given): 1 for the
         constant row, whose only informative entry is ``is_abstract``.
+    num_layers : int
+        Number of ``HeteroConv`` layers (3 in the thesis).
+    kernels : str
+        ``"auto"``, ``"native"`` or ``"torch"``: see :data:`KERNELS`.
     """
 
     def __init__(
@@ -260,23 +370,24 @@ class HeteroGraphEncoder(nn.Module):
         heads: int = 1,
         in_dim: int = NUM_NODE_FEATURES,
         abstract_dim: int | None = None,
+        num_layers: int = NUM_LAYERS,
+        kernels: str = "auto",
     ):
         super().__init__()
         self.local_attention = local_attention
+        self.kernels = kernels
         self.layers = nn.ModuleList()
         place_dim = in_dim
         abstract_dim = in_dim if abstract_dim is None else abstract_dim
-        for layer in range(NUM_LAYERS):
-            convs: dict = {
-                PLACE_TO_PLACE: SymmetricGCNConv(place_dim, hidden_dim),
-            }
+        for depth in range(num_layers):
+            convs: dict = {PLACE_TO_PLACE: SymmetricGCNConv(place_dim, hidden_dim)}
             attention = (place_dim, abstract_dim), hidden_dim
             gat = dict(heads=heads, concat=False, add_self_loops=False, residual=True)
-            if layer < NUM_LAYERS - 1 and local_attention:
-                convs[NEIGHBOR_TO_ABSTRACT] = GATv2Conv(*attention, **gat)
-                abstract_dim = hidden_dim
-            elif layer == NUM_LAYERS - 1:
+            if depth == num_layers - 1:
                 convs[PLACE_TO_ABSTRACT] = GATv2Conv(*attention, **gat)
+                abstract_dim = hidden_dim
+            elif local_attention:
+                convs[NEIGHBOR_TO_ABSTRACT] = GATv2Conv(*attention, **gat)
                 abstract_dim = hidden_dim
             with warnings.catch_warnings():
                 # HeteroConv warns that `neighbor` nodes are never updated: by design,
@@ -284,85 +395,52 @@ class HeteroGraphEncoder(nn.Module):
                 warnings.filterwarnings("ignore", message=".*do not get updated.*")
                 self.layers.append(HeteroConv(convs, aggr="sum"))
             place_dim = hidden_dim
+        if kernels == "native":
+            _require_native(self.layers[-1].convs[PLACE_TO_ABSTRACT], hidden_dim)
+
+    def _native(self, h: th.Tensor, graph: _Graph) -> bool:
+        """Whether the native kernels run the last layers for ``h`` (``kernels``)."""
+        if self.kernels == "torch":
+            return False
+        gat = self.layers[-1].convs[PLACE_TO_ABSTRACT]
+        reason = _native_reason(h, gat, graph.adjacency)
+        if reason is not None and self.kernels == "native":
+            raise ValueError(f"kernels='native': {reason}")
+        return reason is None
 
     def forward(
         self, data: HeteroData, place_spread: th.Tensor | None = None
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """Inputs of the heads: neighbours (B, 4, h), place mean (B, h), abstract (B, h).
+        """Inputs of the heads: neighbours (B, K, h), place mean (B, h), abstract (B, h).
 
-        ``place_spread`` is layer 1's ``[A x, 1]`` (:meth:`SATGraphNetwork.observation_terms`)
-        where it was computed already; otherwise it is computed here.
+        ``place_spread`` is the first layer's ``[A x, 1]``
+        (:meth:`SATGraphNetwork.observation_terms`) where it was computed already;
+        otherwise it is computed here.
         """
-        adjacency = data[PLACE_TO_PLACE].adjacency
-        batch = data[PLACE].batch
-        neighbors, neighbor_mask = data.neighbor_index, data.neighbor_mask
-        place, abstract = data[PLACE].x, data[ABSTRACT].x
-        # The neighbours' rows of the current place embeddings, the attention's keys. After
-        # layer 1 they are recomputed from layer 1's input rows (4 per sample) instead of
-        # gathered from its output: the gather's backward would scatter into a zero
-        # place-sized gradient.
-        neighbor_rows = _gather_rows(place, neighbors)
-        no_key = ~neighbor_mask.unsqueeze(-1)
-        last = self.layers[-1]
-        gat, gcn = last.convs[PLACE_TO_ABSTRACT], last.convs[PLACE_TO_PLACE]
-        segments = place_segments(data)
-        tail = False  # layer 2's GCN and layer 3's readouts by the native kernels
-        for layer in self.layers[:-1]:
-            gcn_layer = layer.convs[PLACE_TO_PLACE]
-            first = layer is self.layers[0]
-            if first:
-                # Layer 1's aggregation reads only the observation: [A x, 1], given or
-                # computed once, and the bias rides in the weight.
-                spread = (
-                    place_spread if place_spread is not None else spread_with_ones(adjacency, place)
-                )
-                weight = _weight_with_bias(gcn_layer)
-            elif not tail:
-                spread = _gcn_spread(adjacency, place)
-            if NEIGHBOR_TO_ABSTRACT in layer.convs:
-                attention = layer.convs[NEIGHBOR_TO_ABSTRACT]
-                attended = _neighbour_attention(attention, neighbor_rows, no_key, abstract)
-                abstract = th.relu(attended)
-            if first:
-                neighbor_rows = th.relu(F.linear(_gather_rows(spread, neighbors), weight))
-                place = _narrow_linear(spread, weight)  # layer 1's pre-activation
-                tail = (
-                    gat.heads == 1
-                    and place.requires_grad
-                    and native.usable(place, gat.lin_l.weight, adjacency)
-                )
-                if not tail:
-                    place = place.relu_()
-            elif tail:
-                layer2_gcn = gcn_layer
-            else:  # in place: addmm keeps no output
-                place = F.linear(spread, gcn_layer.lin.weight, gcn_layer.bias).relu_()
-        # Layer 3: the abstract node attends to every place; of the GCN only the
-        # neighbours' rows and the mean are read, computed from `place` directly.
-        rows = neighbors.reshape(-1)
-        if tail:
-            messages, rows, mean = gcn_tail_readouts(
-                layer2_gcn, gat, place, abstract, adjacency, rows, segments
-            )
-            abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
-        elif gat.heads == 1 and (
-            place.requires_grad or native.usable(place, gat.lin_l.weight, adjacency)
-        ):
-            messages, rows, mean = place_readouts(gat, place, abstract, adjacency, rows, segments)
-            abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
-        else:
-            # Acting without the native kernels (one sparse product is fewer small
-            # operations at batch 1-8 than PlaceReadouts) and several heads.
-            if gat.heads == 1:
-                messages = place_attention_pool(gat, place, abstract, segments)
-                abstract = _attention_output(gat, messages.unsqueeze(1), abstract)
+        graph = _Graph(data)
+        x, abstract = data[PLACE].x, data[ABSTRACT].x
+        keys = _gather_rows(x, graph.neighbors)  # the first attention's keys
+        hidden, last = self.layers[:-1], self.layers[-1]
+        h = x
+        for depth, layer in enumerate(hidden):
+            attention = layer.convs[NEIGHBOR_TO_ABSTRACT] if self.local_attention else None
+            if attention is not None:
+                if keys is None:  # this layer's input rows at the neighbours
+                    keys = _gather_rows(h, graph.neighbors)
+                abstract = th.relu(_neighbour_attention(attention, keys, graph.no_key, abstract))
+            gcn = layer.convs[PLACE_TO_PLACE]
+            if depth == 0:
+                if place_spread is None:
+                    place_spread = spread_with_ones(graph.adjacency, x)
+                z, keys = _first_gcn_layer(gcn, place_spread, graph.neighbors)
+            elif depth == len(hidden) - 1 and z.requires_grad and self._native(z, graph):
+                # This layer's GCN and the last layer's readouts, fused (training).
+                return _fused_tail_readouts(layer, last, z, abstract, graph)
             else:
-                abstract = _global_attention(gat, place, batch, abstract)
-            spread = _gcn_spread(adjacency, place)
-            rows, mean = spread.index_select(0, rows), segments.mean(spread)
-        neighbor_rows = _gcn_linear(gcn, rows).view(*neighbors.shape, -1)
-        pooled = _gcn_linear(gcn, mean)
-        return neighbor_rows, pooled, abstract
+                z, keys = _gcn_pre_activation(gcn, graph.adjacency, h), None
+            h = th.relu(z)
+        use_native = not h.requires_grad and self._native(h, graph)
+        return _last_layer_readouts(last, h, abstract, graph, use_native)
 
     def reference(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
         """Every place embedding and the abstract ones, by PyG's layers as designed."""
@@ -379,24 +457,26 @@ class HeteroGraphEncoder(nn.Module):
             # (not all place nodes) saves two place-sized matrix products per pass.
             x_dict[NEIGHBOR] = x_dict[PLACE][neighbors]
             out = layer(x_dict, edge_index_dict)
-            if depth < NUM_LAYERS - 1:
+            if depth < len(self.layers) - 1:
                 out = {key: th.relu(value) for key, value in out.items()}
             x_dict = {**x_dict, **out}
         return x_dict[PLACE], x_dict[ABSTRACT]
 
 
 class HomogeneousGCNEncoder(nn.Module):
-    """The GCN ablation: the abstract node is an ordinary node, three GCNConv layers.
+    """The GCN ablation: the abstract node is an ordinary node, ``num_layers`` GCNConv layers.
 
     The abstract node is joined both ways to every place node and every edge is of one
     kind (thesis section 5.1.2, after Ravichandran et al.).
     """
 
-    def __init__(self, hidden_dim: int = 64, in_dim: int = NUM_NODE_FEATURES):
+    def __init__(
+        self, hidden_dim: int = 64, in_dim: int = NUM_NODE_FEATURES, num_layers: int = NUM_LAYERS
+    ):
         super().__init__()
-        dims = [in_dim] + [hidden_dim] * NUM_LAYERS
+        dims = [in_dim] + [hidden_dim] * num_layers
         self.layers = nn.ModuleList(
-            SymmetricGCNConv(dims[i], dims[i + 1]) for i in range(NUM_LAYERS)
+            SymmetricGCNConv(dims[i], dims[i + 1]) for i in range(num_layers)
         )
 
     def _adjacency(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
@@ -413,25 +493,27 @@ class HomogeneousGCNEncoder(nn.Module):
     def forward(
         self, data: HeteroData, place_spread: th.Tensor | None = None
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """Inputs of the heads: neighbours (B, 4, h), place mean (B, h), abstract (B, h).
+        """Inputs of the heads: neighbours (B, K, h), place mean (B, h), abstract (B, h).
 
         ``place_spread`` is accepted for a uniform signature and ignored: this encoder's
         adjacency also joins the abstract nodes.
         """
         adjacency, h = self._adjacency(data)
         num_places = data[PLACE].num_nodes
-        for depth, layer in enumerate(self.layers):
+        hidden, last = self.layers[:-1], self.layers[-1]
+        for depth, layer in enumerate(hidden):
             spread = _gcn_spread(adjacency, h)
-            if depth == 0:
-                h = th.relu(_narrow_linear(spread, layer.lin.weight, layer.bias))
-            elif depth < NUM_LAYERS - 1:
-                h = th.relu(_gcn_linear(layer, spread))
+            linear = _narrow_linear if depth == 0 else F.linear
+            h = th.relu(linear(spread, layer.lin.weight, layer.bias))
+        # The last layer is linear: its rows are read at the neighbours, the mean and the
+        # abstract nodes only.
+        spread = _gcn_spread(adjacency, h)
         places = spread[:num_places]
         pooled = _mean_per_sample(places, data[PLACE].batch, data.num_graphs)
         return (
-            _gcn_linear(layer, _gather_rows(places, data.neighbor_index)),
-            _gcn_linear(layer, pooled),
-            _gcn_linear(layer, spread[num_places:]),
+            _gcn_linear(last, _gather_rows(places, data.neighbor_index)),
+            _gcn_linear(last, pooled),
+            _gcn_linear(last, spread[num_places:]),
         )
 
     def reference(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
@@ -439,7 +521,7 @@ class HomogeneousGCNEncoder(nn.Module):
         adjacency, h = self._adjacency(data)
         for depth, layer in enumerate(self.layers):
             h = layer(h, adjacency)
-            if depth < NUM_LAYERS - 1:
+            if depth < len(self.layers) - 1:
                 h = th.relu(h)
         num_places = data[PLACE].num_nodes
         return h[:num_places], h[num_places:]
@@ -468,6 +550,12 @@ class SATGraphNetwork(nn.Module):
         (:data:`CONSTANT_QUERY_COLUMNS`), so that every parameter can train; models saved
         with the full-width weights load by keeping those weights' ``is_abstract`` column,
         which computes the same function.
+    num_layers : int
+        Graph layers, 1 to :data:`MAX_LAYERS` (3 in the thesis).
+    kernels : str
+        ``"auto"``, ``"native"`` or ``"torch"`` (:data:`KERNELS`): whether the native
+        kernels may run the last layers. Not saved with the weights: a loaded model takes
+        this build's default.
     """
 
     def __init__(
@@ -477,6 +565,8 @@ class SATGraphNetwork(nn.Module):
         heads: int = 1,
         in_dim: int = NUM_NODE_FEATURES,
         abstract_input: str = "constant",
+        num_layers: int = NUM_LAYERS,
+        kernels: str = "auto",
     ):
         super().__init__()
         if gnn not in GNN_TYPES:
@@ -487,16 +577,33 @@ class SATGraphNetwork(nn.Module):
             )
         if not isinstance(hidden_dim, int) or hidden_dim < 1:
             raise ValueError(f"hidden_dim must be a positive integer, got {hidden_dim!r}")
-        if not isinstance(heads, int) or heads < 1:
+        if not isinstance(heads, int) or isinstance(heads, bool) or heads < 1:
             raise ValueError(f"heads must be a positive integer, got {heads!r}")
+        if (
+            not isinstance(num_layers, int)
+            or isinstance(num_layers, bool)
+            or not 1 <= num_layers <= MAX_LAYERS
+        ):
+            raise ValueError(f"num_layers must be an integer in [1, {MAX_LAYERS}], got {num_layers!r}")
+        if kernels not in KERNELS:
+            raise ValueError(f"kernels must be one of {KERNELS}, got {kernels!r}")
+        if gnn == "gcn" and heads != 1:
+            raise ValueError(f"heads must be 1 for gnn='gcn' (it has no attention), got {heads}")
         self.gnn = gnn
         self.hidden_dim = hidden_dim
+        self.num_layers = num_layers
         self.abstract_input = abstract_input
         if gnn == "gcn":
-            self.encoder: nn.Module = HomogeneousGCNEncoder(hidden_dim, in_dim)
+            self.encoder: nn.Module = HomogeneousGCNEncoder(hidden_dim, in_dim, num_layers)
         else:
             self.encoder = HeteroGraphEncoder(
-                hidden_dim, gnn == "hetero", heads, in_dim, 1 if self._narrow_query else None
+                hidden_dim,
+                gnn == "hetero",
+                heads,
+                in_dim,
+                1 if self._narrow_query else None,
+                num_layers,
+                kernels,
             )
         # The output layer has no bias: it would add one number to every neighbour's
         # score, which the softmax over them ignores, so it could never get a gradient.

@@ -39,7 +39,7 @@ from sb3_satgraph.policies.decode import (
     TermDicts,
     decode_observation,
 )
-from sb3_satgraph.policies.networks import SATGraphNetwork
+from sb3_satgraph.policies.networks import NUM_LAYERS, SATGraphNetwork
 from sb3_satgraph.world.graph import Action
 
 NUM_ACTIONS = len(Action)  # one logit per move, in Action order
@@ -52,7 +52,7 @@ class SATGraphExtractor(BaseFeaturesExtractor):
     ----------
     observation_space : gymnasium.spaces.Dict
         The env's padded graph observation space.
-    gnn, hidden_dim, heads, abstract_input
+    gnn, hidden_dim, heads, abstract_input, num_layers, kernels
         See :class:`~sb3_satgraph.policies.networks.SATGraphNetwork`.
     observation_channels : sequence of str
         The env's extra observation channels (its ``observation_channels``); their count
@@ -74,6 +74,8 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         observation_channels: Any = (),
         team_column: bool = False,
         max_target_xi: float | None = None,
+        num_layers: int = NUM_LAYERS,
+        kernels: str = "auto",
     ) -> None:
         super().__init__(observation_space, features_dim=NUM_ACTIONS + hidden_dim)
         if max_target_xi is not None:
@@ -97,7 +99,9 @@ class SATGraphExtractor(BaseFeaturesExtractor):
                 "observation_channels, and team_column=True for a team env with "
                 "num_robots > 1, in policy_kwargs"
             )
-        self.network = SATGraphNetwork(gnn, hidden_dim, heads, in_dim, abstract_input)
+        self.network = SATGraphNetwork(
+            gnn, hidden_dim, heads, in_dim, abstract_input, num_layers, kernels
+        )
         #: Acting reuses the decoded graphs while they repeat; training's random
         #: minibatches would only miss, so it decodes without.
         self.graph_cache = GraphCache()
@@ -248,7 +252,14 @@ class _GraphPolicyMixin:
     ) -> dict[str, Any]:
         extra = {
             key: kwargs.pop(key)
-            for key in ("abstract_input", "observation_channels", "team_column", "max_target_xi")
+            for key in (
+                "abstract_input",
+                "observation_channels",
+                "team_column",
+                "max_target_xi",
+                "num_layers",
+                "kernels",
+            )
             if key in kwargs
         }
         _check_spaces(observation_space, action_space)
@@ -392,9 +403,10 @@ class SATGraphPolicy(_GraphPolicyMixin, ActorCriticPolicy):
     heads : int
         Attention heads of the GATv2Conv layers.
     **kwargs
-        ``abstract_input`` (``"constant"``, the thesis, or ``"pooled"``) and
-        ``observation_channels`` (the env's extra channels), ``team_column`` (true for
-        a team env's observations) and ``max_target_xi`` go to :class:`SATGraphExtractor`; other
+        ``num_layers`` (graph layers, 3 in the thesis), ``abstract_input`` (``"constant"``,
+        the thesis, or ``"pooled"``), ``observation_channels`` (the env's extra channels),
+        ``team_column`` (true for a team env's observations), ``max_target_xi`` and
+        ``kernels`` (``"auto"``, ``"native"`` or ``"torch"``) go to :class:`SATGraphExtractor`; other
         ``ActorCriticPolicy`` options (``ortho_init``, ``optimizer_class``, ...) to SB3;
         ``net_arch`` is not used.
     """
