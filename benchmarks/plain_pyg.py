@@ -62,7 +62,13 @@ def to_data_list(obs: dict[str, th.Tensor]) -> list[HeteroData]:
 class PlainHeteroNetwork(nn.Module):
     """``SATGraphNetwork(gnn="hetero")`` with stock PyG layers on a ``Batch`` of samples."""
 
-    def __init__(self, hidden_dim: int = 64, in_dim: int = 6, abstract_input: str = "constant"):
+    def __init__(
+        self,
+        hidden_dim: int = 64,
+        in_dim: int = 6,
+        abstract_input: str = "constant",
+        num_layers: int = NUM_LAYERS,
+    ):
         super().__init__()
         self.hidden_dim = hidden_dim
         self.abstract_input = abstract_input
@@ -71,10 +77,10 @@ class PlainHeteroNetwork(nn.Module):
         # The constant abstract row is read by its is_abstract column alone, as ours is.
         abstract_dim = 1 if abstract_input == "constant" else in_dim
         gat = dict(heads=1, concat=False, add_self_loops=False, residual=True)
-        for layer in range(NUM_LAYERS):
+        for layer in range(num_layers):
             attention = GATv2Conv((place_dim, abstract_dim), hidden_dim, **gat)
             convs = {P2P: GCNConv(place_dim, hidden_dim)}
-            convs[N2A if layer < NUM_LAYERS - 1 else P2A] = attention
+            convs[N2A if layer < num_layers - 1 else P2A] = attention
             self.layers.append(HeteroConv(convs, aggr="sum"))
             place_dim = abstract_dim = hidden_dim
         self.score = nn.Sequential(
@@ -105,7 +111,7 @@ class PlainHeteroNetwork(nn.Module):
         edges = {key: batch[key].edge_index for key in (P2P, N2A, P2A)}
         for depth, layer in enumerate(self.layers):
             out = layer(x_dict, edges)
-            if depth < NUM_LAYERS - 1:
+            if depth < len(self.layers) - 1:
                 out = {key: th.relu(value) for key, value in out.items()}
             x_dict = out
         place, abstract = x_dict["place"], x_dict["abstract"]
@@ -124,7 +130,7 @@ class PlainExtractor(SATGraphExtractor):
         super().__init__(observation_space, **kwargs)
         ours = self.network
         self.network = PlainHeteroNetwork(
-            ours.hidden_dim, observation_space["x"].shape[-1], ours.abstract_input
+            ours.hidden_dim, observation_space["x"].shape[-1], ours.abstract_input, ours.num_layers
         )
 
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:

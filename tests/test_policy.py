@@ -165,7 +165,7 @@ def test_narrow_linear_gives_linear_and_its_gradients(with_bias):
         assert th.equal(_narrow_linear(x, weight, bias), expected)
 
 
-def _ppo(gnn="hetero", algo=PPO, policy=SATGraphPolicy, **env_options):
+def _ppo(gnn="hetero", algo=PPO, policy=SATGraphPolicy, network=None, **env_options):
     env = SATGraphEnv(grid_size=7, num_targets=2, max_steps=40, **env_options)
     return algo(
         policy,
@@ -174,7 +174,7 @@ def _ppo(gnn="hetero", algo=PPO, policy=SATGraphPolicy, **env_options):
         batch_size=32,
         n_epochs=1,
         seed=0,
-        policy_kwargs=dict(gnn=gnn, hidden_dim=16),
+        policy_kwargs={"gnn": gnn, "hidden_dim": 16, **(network or {})},
         device="cpu",
     )
 
@@ -223,9 +223,24 @@ def test_acting_in_inference_mode_leaves_gradients_possible_in_eval_mode():
     assert all(p.grad is not None for p in policy.features_extractor.parameters())
 
 
-@pytest.mark.parametrize("gnn", GNN_TYPES)
-def test_gradients_reach_every_parameter_in_one_ppo_update(gnn):
-    model = _ppo(gnn)
+#: Other depths, widths and heads than the thesis's (a layer skipped or fed stale rows
+#: would leave parameters untrained).
+ARCHITECTURES = [
+    ("hetero", dict(num_layers=2)),
+    ("hetero", dict(num_layers=4, heads=2, hidden_dim=24)),
+    ("hetero", dict(num_layers=5, hidden_dim=32)),
+    ("static_attention", dict(num_layers=4, heads=3, hidden_dim=8)),
+    ("gcn", dict(num_layers=4)),
+]
+
+
+@pytest.mark.parametrize(
+    "gnn, network",
+    [(gnn, {}) for gnn in GNN_TYPES] + ARCHITECTURES,
+    ids=lambda v: str(v) if isinstance(v, str) else "-".join(f"{k}{x}" for k, x in v.items()),
+)
+def test_gradients_reach_every_parameter_in_one_ppo_update(gnn, network):
+    model = _ppo(gnn, network=network)
     policy = model.policy
     assert not any(p.shape == (4, 4) for p in policy.parameters())  # SB3's action_net is gone
     optimized = {id(p) for group in policy.optimizer.param_groups for p in group["params"]}
@@ -244,11 +259,14 @@ def test_gradients_reach_every_parameter_in_one_ppo_update(gnn):
     model.learn(64)
     assert seen and all(np.isfinite(g) and g > 0 for g in seen.values()), seen
     changed = [n for n, p in policy.named_parameters() if not th.equal(p, before[n])]
-    # Layer 1's attention query is the abstract node's constant input row (its
+    # The first attention's query is the abstract node's constant input row (its
     # is_abstract column), so its lin_r shifts every neighbour's score nearly alike: its
     # gradient is real but ~1e-10, below one float step of Adam's update here.
     frozen = set(before) - set(changed)
-    assert all("layers.0" in n and "lin_r" in n for n in frozen), frozen
+    network = policy.features_extractor.network
+    if frozen:
+        first = next(n for n, m in network.named_modules() if m is network._query_attention())
+        assert all(f"{first}.lin_r." in n for n in frozen), frozen
 
 
 @pytest.mark.parametrize("gnn", GNN_TYPES)

@@ -161,6 +161,10 @@ def test_shipped_models_act_as_before(reference, name):
     probabilities = th.softmax(features[:, :4], dim=1).numpy()
     before = th.softmax(th.as_tensor(reference[f"logits/{name}"]), dim=1).numpy()
     np.testing.assert_allclose(probabilities, before, atol=1e-6)
+    log_probabilities = th.log_softmax(features[:, :4], dim=1).numpy()
+    log_before = th.log_softmax(th.as_tensor(reference[f"logits/{name}"]), dim=1).numpy()
+    allowed = obs["action_mask"] > 0.5
+    np.testing.assert_allclose(log_probabilities[allowed], log_before[allowed], atol=1e-5)
     assert np.array_equal(model.policy.predict_graph(obs), reference[f"actions/{name}"])
 
 

@@ -110,8 +110,8 @@ class _ConstantInputLinear(th.autograd.Function):
     weight gradient is formed as ``(x^T g)^T``.
 
     Autograd's own backward of ``F.linear`` forms it as ``g^T x``: a ``(64, N) @ (N, 7)``
-    product that MKL runs 5-14x slower than ``x^T g`` for these 7-10 columns on an AMD
-    EPYC (``docs/design.md``, "An AVX2 machine has other costs"). The forward is
+    product, which MKL's AVX2 kernels run several times slower than ``x^T g`` for so few
+    columns (``docs/design.md``, "Narrow first-layer products"). The forward is
     ``F.linear`` itself, so the outputs are bit for bit those of the plain layer.
     """
 
@@ -159,26 +159,26 @@ _NO_KEY = -1e30
 def _neighbour_attention(
     gat: GATv2Conv, keys: th.Tensor, no_key: th.Tensor, query: th.Tensor
 ) -> th.Tensor:
-    """A bipartite ``GATv2Conv`` from at most 4 keys per sample to its query, densely.
+    """A bipartite ``GATv2Conv`` from at most ``K`` keys per sample to its query, densely.
 
     Parameters
     ----------
     gat : GATv2Conv
         The layer (its weights; ``add_self_loops=False``, no edge features, no dropout).
     keys : torch.Tensor
-        ``(B, 4, d_key)`` source embeddings (any rows where ``key_mask`` is false).
+        ``(B, K, d_key)`` source embeddings (any rows where ``no_key`` is true).
     no_key : torch.Tensor
-        ``(B, 4, 1)`` bool, the keys that do not exist.
+        ``(B, K, 1)`` bool, the keys that do not exist.
     query : torch.Tensor
         ``(B, d_query)`` destination embeddings.
     """
     heads, channels = gat.heads, gat.out_channels
     x_l = apply_linear(gat.lin_l, keys).view(*keys.shape[:2], heads, channels)
     x_r = apply_linear(gat.lin_r, query).view(-1, 1, heads, channels)
-    scores = _attention_scores(gat, F.leaky_relu(x_l + x_r, gat.negative_slope))  # (B, 4, H)
+    scores = _attention_scores(gat, F.leaky_relu(x_l + x_r, gat.negative_slope))  # (B, K, H)
     alpha = th.softmax(scores.masked_fill(no_key, _NO_KEY), dim=1).masked_fill(no_key, 0.0)
-    # A product and a sum, not a (B, 1, 4) @ (B, 4, C) bmm: MKL's batched product of
-    # these tiny matrices is 3x slower forward and backward (AMD EPYC, MKL 2024.2).
+    # A product and a sum, not a (B, 1, K) @ (B, K, C) bmm: MKL's batched product of
+    # such tiny matrices is slower than both, forward and backward.
     messages = (alpha.unsqueeze(-1) * x_l).sum(dim=1)
     return _attention_output(gat, messages, query)
 
@@ -584,7 +584,9 @@ class SATGraphNetwork(nn.Module):
             or isinstance(num_layers, bool)
             or not 1 <= num_layers <= MAX_LAYERS
         ):
-            raise ValueError(f"num_layers must be an integer in [1, {MAX_LAYERS}], got {num_layers!r}")
+            raise ValueError(
+                f"num_layers must be an integer in [1, {MAX_LAYERS}], got {num_layers!r}"
+            )
         if kernels not in KERNELS:
             raise ValueError(f"kernels must be one of {KERNELS}, got {kernels!r}")
         if gnn == "gcn" and heads != 1:
@@ -693,7 +695,7 @@ class SATGraphNetwork(nn.Module):
         return logits, critic
 
     def forward(self, data: HeteroData) -> tuple[th.Tensor, th.Tensor]:
-        """Masked action logits ``(B, 4)`` and the critic's latent ``(B, hidden_dim)``."""
+        """Masked action logits ``(B, K)`` and the critic's latent ``(B, hidden_dim)``."""
         terms = getattr(data, "observation_terms", None)
         if terms is None:
             places, samples = self.observation_terms(data)

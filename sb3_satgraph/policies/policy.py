@@ -177,7 +177,7 @@ def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -
 
 def _acting_mode() -> contextlib.AbstractContextManager:
     """Inference mode where gradients are off anyway (acting): it also skips autograd's
-    version counters and view tracking, 2.09 against 2.31 ms a batch-8 call here."""
+    version counters and view tracking, a few per cent of a decision."""
     if th.is_grad_enabled() or th.is_inference_mode_enabled():
         return contextlib.nullcontext()
     return th.inference_mode()
@@ -313,14 +313,14 @@ class _GraphPolicyMixin:
             {"fused", "foreach"} & set(options)
         ):
             # One fused kernel over every parameter instead of a Python loop over ~40
-            # tensors: 0.9 against 3.1 ms per step here, a few % of an SGD update.
+            # tensors: a few per cent of an SGD update.
             options["fused"] = True
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **options)
         named = [(name, tuple(p.shape)) for name, p in self.named_parameters()]
         self.optimizer.register_load_state_dict_pre_hook(_optimizer_state_upgrade(named))
 
     def set_training_mode(self, mode: bool) -> None:
-        # SB3 calls this on every predict(); walking ~40 submodules costs ~0.2 ms, a tenth
+        # SB3 calls this on every predict(); walking ~40 submodules costs about a tenth
         # of a decision. Nothing here sets submodule modes separately, so skip no-ops.
         if self.training != mode:
             super().set_training_mode(mode)
@@ -406,8 +406,8 @@ class SATGraphPolicy(_GraphPolicyMixin, ActorCriticPolicy):
         ``num_layers`` (graph layers, 3 in the thesis), ``abstract_input`` (``"constant"``,
         the thesis, or ``"pooled"``), ``observation_channels`` (the env's extra channels),
         ``team_column`` (true for a team env's observations), ``max_target_xi`` and
-        ``kernels`` (``"auto"``, ``"native"`` or ``"torch"``) go to :class:`SATGraphExtractor`; other
-        ``ActorCriticPolicy`` options (``ortho_init``, ``optimizer_class``, ...) to SB3;
+        ``kernels`` (``"auto"``, ``"native"`` or ``"torch"``) go to
+        :class:`SATGraphExtractor`; other ``ActorCriticPolicy`` options (``ortho_init``, ``optimizer_class``, ...) to SB3;
         ``net_arch`` is not used.
     """
 

@@ -69,8 +69,8 @@ def csr_matmul(adjacency: th.Tensor, dense: th.Tensor) -> th.Tensor:
 
     ``adjacency @ dense`` on the CPU zero-fills a result, computes into a temporary and
     copies it over: three place-sized passes where one will do. ``addmm`` into an empty
-    tensor with ``beta=0`` (whose contents are then ignored) gives the same numbers about
-    3x faster on a minibatch (measured: 1.9 ms against 6.3 ms for 45,000 x 64).
+    tensor with ``beta=0`` (whose contents are then ignored) gives the same numbers in one
+    pass.
     """
     dense = dense.contiguous()
     out = dense.new_empty(adjacency.shape[0], dense.shape[1])

@@ -29,6 +29,7 @@ from sb3_satgraph.world.limits import (  # also imported from here by other modu
 from sb3_satgraph.world.limits import MAX_GRID_SIZE as MAX_GRID_SIZE
 from sb3_satgraph.world.limits import MAX_LATTICE_POINTS as MAX_LATTICE_POINTS
 from sb3_satgraph.world.maps import largest_free_component, load_user_map
+from sb3_satgraph.world.motion import TARGET_MOTIONS
 
 TASKS = ("search", "track", "sat")
 SEARCH_INITS = ("dense", "sparse", "mixed")
@@ -156,6 +157,14 @@ class WorldConfig:
     num_robots : int
         Robots of the team R, in [1, 64] (MODEL.md 11); 1 is the single robot of the
         thesis. A map with fewer free nodes than R is refused at reset.
+    target_motion : str
+        How the true targets move (MODEL.md 13): ``"random_walk"`` (MODEL.md 3, what the
+        beliefs predict), ``"persistent"`` or ``"evasive"``.
+    p_keep : float
+        ``"persistent"``: probability that a target tick keeps the heading, in [0, 1].
+    evade_range : float or None
+        ``"evasive"``: metres from the nearest robot within which a target flees (> 0);
+        ``None``: twice ``sensor_range``.
     """
 
     task: str = "sat"
@@ -178,6 +187,9 @@ class WorldConfig:
     max_steps: int | None = None
     position_scale: float = 77.0
     num_robots: int = 1
+    target_motion: str = "random_walk"
+    p_keep: float = 0.8
+    evade_range: float | None = None
     user_map: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -270,6 +282,18 @@ class WorldConfig:
         if not 1 <= num_robots <= MAX_ROBOTS:
             raise ValueError(f"num_robots must be in [1, {MAX_ROBOTS}], got {num_robots}")
         set_(self, "num_robots", num_robots)
+        _choice("target_motion", self.target_motion, TARGET_MOTIONS)
+        p_keep = _number("p_keep", self.p_keep)
+        if not 0.0 <= p_keep <= 1.0:
+            raise ValueError(f"p_keep must be in [0, 1], got {p_keep}")
+        set_(self, "p_keep", p_keep)
+        if self.evade_range is None:
+            set_(self, "evade_range", 2.0 * sensor_range)
+        else:
+            evade_range = _number("evade_range", self.evade_range)
+            if evade_range <= 0:
+                raise ValueError(f"evade_range must be > 0 metres or None, got {evade_range}")
+            set_(self, "evade_range", evade_range)
         if self.max_steps is None:
             set_(self, "max_steps", default_max_steps(self.task, grid_size))
         else:

@@ -17,6 +17,7 @@ from sb3_satgraph.world import model
 from sb3_satgraph.world.config import WorldConfig
 from sb3_satgraph.world.graph import Action, LatticeGraph
 from sb3_satgraph.world.maps import cluttered_map, empty_map, largest_free_component
+from sb3_satgraph.world.motion import TargetMotion
 from sb3_satgraph.world.sensing import field_of_view
 
 #: Independent random streams of one episode, each spawned from the episode seed. The
@@ -136,6 +137,21 @@ class SearchTrackWorld:
 
         m = self.num_targets
         self.targets = self._target_rng.integers(n, size=m).astype(np.int64)
+        motion_rng = None
+        if cfg.target_motion != "random_walk":
+            # A child of the targets' stream: the random walk's own draws stay as they are.
+            seeds = self._target_rng.bit_generator.seed_seq.spawn(1)[0]
+            motion_rng = np.random.default_rng(seeds)
+        self._motion = TargetMotion(
+            cfg.target_motion,
+            self.graph.neighbors,
+            self.graph.positions,
+            cfg.p_keep,
+            cfg.evade_range,
+            motion_rng,
+        )
+        #: Persistent targets' headings (radians clockwise from north), else None.
+        self.target_headings = self._motion.place(m)
         self.beliefs = np.zeros((m, n))
         self.known = np.zeros(m, dtype=bool)
         if not cfg.has_search:
@@ -232,10 +248,8 @@ class SearchTrackWorld:
         return moves
 
     def _target_tick(self) -> None:
-        draws = self._target_rng.integers(5, size=self.num_targets)
-        moving = draws > 0
-        self.targets = np.where(
-            moving, self.graph.move(self.targets, np.maximum(draws - 1, 0)), self.targets
+        self.targets, self.target_headings = self._motion.tick(
+            self._target_rng, self.targets, self.target_headings, self.robots
         )
         if self.config.has_search:
             self.search_entropy = model.diffuse_search_map(
