@@ -138,9 +138,7 @@ def _assert_same_gradients(fast, reference):
         assert gap <= 1e-5 * scale, f"{name}: gradients differ by {gap:.2e} (scale {scale:.1f})"
 
 
-@pytest.mark.parametrize(
-    "gnn, num_layers, heads, hidden_dim", ARCHITECTURES, ids=lambda v: str(v)
-)
+@pytest.mark.parametrize("gnn, num_layers, heads, hidden_dim", ARCHITECTURES, ids=lambda v: str(v))
 def test_gradients_match_the_reference(gnn, num_layers, heads, hidden_dim):
     th.manual_seed(num_layers + 10 * heads + hidden_dim)
     meta = {"task": "sat", "observation_channels": ["belief_mass", "view_gain"]}

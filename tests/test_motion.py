@@ -51,8 +51,13 @@ def test_the_default_motion_is_the_random_walk_draw_for_draw():
 
 def test_persistent_targets_keep_their_heading():
     config = WorldConfig(
-        task="track", grid_size=15, obstacles="empty", num_targets=6, n_vel=1,
-        target_motion="persistent", p_keep=1.0,
+        task="track",
+        grid_size=15,
+        obstacles="empty",
+        num_targets=6,
+        n_vel=1,
+        target_motion="persistent",
+        p_keep=1.0,
     )
     world = SearchTrackWorld(config)
     world.reset(3)
@@ -76,8 +81,13 @@ def test_persistent_targets_keep_their_heading():
 
 def test_evasive_targets_never_let_the_robot_come_closer_on_their_tick():
     config = WorldConfig(
-        task="track", grid_size=11, obstacles="empty", num_targets=5, n_vel=1,
-        target_motion="evasive", evade_range=30.0,
+        task="track",
+        grid_size=11,
+        obstacles="empty",
+        num_targets=5,
+        n_vel=1,
+        target_motion="evasive",
+        evade_range=30.0,
     )
     world = SearchTrackWorld(config)
     world.reset(2)

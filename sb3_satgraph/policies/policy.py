@@ -407,8 +407,8 @@ class SATGraphPolicy(_GraphPolicyMixin, ActorCriticPolicy):
         the thesis, or ``"pooled"``), ``observation_channels`` (the env's extra channels),
         ``team_column`` (true for a team env's observations), ``max_target_xi`` and
         ``kernels`` (``"auto"``, ``"native"`` or ``"torch"``) go to
-        :class:`SATGraphExtractor`; other ``ActorCriticPolicy`` options (``ortho_init``, ``optimizer_class``, ...) to SB3;
-        ``net_arch`` is not used.
+        :class:`SATGraphExtractor`; other ``ActorCriticPolicy`` options (``ortho_init``,
+        ``optimizer_class``, ...) to SB3; ``net_arch`` is not used.
     """
 
     def __init__(
