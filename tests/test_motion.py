@@ -140,3 +140,52 @@ def test_bad_motion_options_raise(options, match):
 def test_a_motion_without_its_stream_is_refused():
     with pytest.raises(ValueError, match="rng"):
         TargetMotion("evasive", np.zeros((1, 4), dtype=np.int64) - 1, np.zeros((1, 2)))
+
+
+def test_motion_15_points_meet_the_same_episodes_other_scenarios_do_not():
+    from sb3_satgraph.evaluation.scenarios import get_scenario
+
+    motion = get_scenario("motion-15")
+    labels = {motion.seed_label(options) for _, options in motion.points()}
+    assert labels == {"all"}
+    sat = get_scenario("sat-15")
+    points = sat.points()
+    assert [sat.seed_label(options) for _, options in points] == [label for label, _ in points]
+    overrides = {"obstacles": "empty"}
+    assert [sat.seed_label(o, overrides) for _, o in sat.points(overrides)] == [
+        label for label, _ in sat.points(overrides)
+    ]
+
+
+def _episodes(rows):
+    import pandas as pd
+
+    return pd.DataFrame(rows, columns=["point", "agent", "episode", "seed", "member", "jbar"])
+
+
+def test_point_change_table_pairs_the_points_episode_by_episode():
+    from sb3_satgraph.evaluation.report import point_change_table
+
+    rows = []
+    for episode, seed in enumerate((11, 12, 13)):
+        for agent, base, loss in (("ours", 0.5, 0.01), ("greedy", 0.6, 0.05)):
+            # Episodes differ a lot, the losses little: only pairing sees them.
+            rows.append(("m=walk", agent, episode, seed, 0, base + episode))
+            rows.append(("m=evasive", agent, episode, seed, 0, base + episode - loss))
+    changes = point_change_table(_episodes(rows), "m=walk", reference="ours")
+    by_agent = changes.set_index("agent")
+    assert by_agent.loc["ours", "change"] == pytest.approx(-0.01)
+    assert by_agent.loc["greedy", "change"] == pytest.approx(-0.05)
+    assert by_agent.loc["greedy", "vs_reference"] == pytest.approx(0.04)
+    assert by_agent.loc["greedy", "verdict"] == "less"
+    assert list(changes["agent"]) == ["ours", "greedy"]
+
+
+def test_point_change_table_refuses_points_of_other_episodes():
+    from sb3_satgraph.evaluation.report import point_change_table
+
+    rows = [("a", "x", 0, 1, 0, 0.5), ("b", "x", 0, 2, 0, 0.4)]
+    with pytest.raises(ValueError, match="same episodes"):
+        point_change_table(_episodes(rows), "a")
+    with pytest.raises(ValueError, match="baseline_point"):
+        point_change_table(_episodes(rows), "c")

@@ -382,7 +382,14 @@ def _run_and_report(
 ) -> EvaluationResult:
     """The part of :func:`evaluate` that writes into ``out`` (under its lock)."""
     tasks = [
-        EpisodeTask(spec, member, label, _freeze(options), i, episode_seed(seed, label, i))
+        EpisodeTask(
+            spec,
+            member,
+            label,
+            _freeze(options),
+            i,
+            episode_seed(seed, scenario.seed_label(options, overrides), i),
+        )
         for label, options in points
         for spec in agents
         for member in range(members[spec])

@@ -206,6 +206,124 @@ def paired_table(
     return pd.DataFrame(rows, columns=PAIRED_COLUMNS)
 
 
+def point_change_table(
+    episodes: pd.DataFrame,
+    baseline_point: str,
+    reference: str | None = None,
+    metric: str = "jbar",
+    n_boot: int = 10_000,
+    seed: int = 0,
+) -> pd.DataFrame:
+    """How much each agent's ``metric`` changes from ``baseline_point`` to each other
+    point, on the same episodes (a scenario's :attr:`~Scenario.paired_sweep`).
+
+    Parameters
+    ----------
+    episodes : pandas.DataFrame
+        :func:`episode_table` of a run whose points meet the same episodes (episode ``i``
+        has the same seed at every point).
+    baseline_point : str
+        The point the others are compared with (e.g. ``target_motion=random_walk``).
+    reference : str, optional
+        An agent whose change every other agent's is compared with, episode by episode.
+    metric, n_boot, seed
+        As :func:`paired_table`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per other point and agent: ``change`` (mean over episodes of the metric at
+        the point minus at the baseline point) and its 95 % bootstrap ``low`` / ``high``;
+        with ``reference``, ``vs_reference`` (the reference's change minus the agent's)
+        with its interval and verdict (``less`` / ``more``: the reference loses less or
+        more than the agent, where the interval excludes 0); ``n`` the paired episodes.
+
+    Raises
+    ------
+    ValueError
+        If ``baseline_point`` is not a point of ``episodes``, or the points' episodes do
+        not share their seeds.
+    """
+    points = list(dict.fromkeys(episodes["point"]))
+    if baseline_point not in points:
+        raise ValueError(f"baseline_point {baseline_point!r} is not among the points {points}")
+    values = episodes.groupby(["point", "episode", "seed", "agent"])[metric].mean()
+    seeds = episodes.groupby("point")["seed"].apply(lambda s: tuple(sorted(set(s))))
+    rows = []
+    base = values.xs(baseline_point, level="point").unstack("agent")
+    for point in points:
+        if point == baseline_point:
+            continue
+        if seeds[point] != seeds[baseline_point]:
+            raise ValueError(
+                f"points {baseline_point!r} and {point!r} do not meet the same episodes "
+                "(other seeds): their change cannot be paired"
+            )
+        changes = values.xs(point, level="point").unstack("agent") - base
+        for agent in dict.fromkeys(episodes["agent"]):
+            diffs = changes[agent].dropna().to_numpy()
+            row = {"point": point, "agent": agent, "n": len(diffs), "change": np.nan}
+            row.update(low=np.nan, high=np.nan, vs_reference=np.nan, vs_low=np.nan)
+            row.update(vs_high=np.nan, verdict="-")
+            if len(diffs):
+                row["change"] = diffs.mean()
+            if len(diffs) >= 2:
+                row["low"], row["high"] = bootstrap_interval(diffs, n_boot, seed)
+            if reference is not None and agent != reference and reference in changes:
+                gap = (changes[reference] - changes[agent]).dropna().to_numpy()
+                if len(gap) >= 2:
+                    row["vs_reference"] = gap.mean()
+                    row["vs_low"], row["vs_high"] = bootstrap_interval(gap, n_boot, seed)
+                    row["verdict"] = (
+                        "less"
+                        if row["vs_low"] > 0
+                        else "more"
+                        if row["vs_high"] < 0
+                        else "no clear difference"
+                    )
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def point_change_markdown(changes: pd.DataFrame, baseline_point: str, reference: str | None):
+    """The table of :func:`point_change_table`, one block per point."""
+    lines = []
+    for point, group in changes.groupby("point", sort=False):
+        lines += [
+            f"### {point} against {baseline_point}",
+            "",
+            f"J-bar at {point} minus at {baseline_point}, per episode (the same episodes); "
+            "mean [95 % bootstrap interval]"
+            + (
+                f"; then {reference}'s change minus the agent's (positive: {reference} "
+                "loses less)."
+                if reference
+                else "."
+            ),
+            "",
+            "| agent | change | "
+            + (f"{reference}'s change minus the agent's | {reference} loses | " if reference else "")
+            + "episodes |",
+            "|---|---|" + ("---|---|" if reference else "") + "---|",
+        ]
+        for _, row in group.iterrows():
+            cell = "-" if pd.isna(row["change"]) else _signed(row["change"])
+            if not pd.isna(row["low"]):
+                cell += f" [{_signed(row['low'])}, {_signed(row['high'])}]"
+            extra = ""
+            if reference:
+                vs = "-"
+                if not pd.isna(row["vs_reference"]):
+                    vs = (
+                        f"{_signed(row['vs_reference'])} "
+                        f"[{_signed(row['vs_low'])}, {_signed(row['vs_high'])}]"
+                    )
+                extra = f" {vs} | {row['verdict']} |"
+            lines.append(f"| {row['agent']} | {cell} |{extra} {row['n']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def add_paired(summary: pd.DataFrame, paired: pd.DataFrame) -> pd.DataFrame:
     """``summary`` with ``paired_*`` columns: each agent against the reference (NaN on
     the reference's own rows)."""

@@ -22,7 +22,12 @@ import pandas as pd
 from sb3_satgraph.evaluation.agents import is_learned, learned_model_paths
 from sb3_satgraph.evaluation.experiments import run_experiment
 from sb3_satgraph.evaluation.harness import reference_agent
-from sb3_satgraph.evaluation.report import markdown, paired_table
+from sb3_satgraph.evaluation.report import (
+    markdown,
+    paired_table,
+    point_change_markdown,
+    point_change_table,
+)
 from sb3_satgraph.evaluation.runner import file_hash
 from sb3_satgraph.evaluation.scenarios import get_scenario
 
@@ -51,6 +56,10 @@ THESIS = {
     "sat-21": "Figs. 5.17, 5.18, Table 5.1 (J-bar, empty / cluttered): NBV m_p=1 0.435 / 0.445, "
     "NBV m_p=3 0.453 / 0.449, GCN 0.447 / 0.431, static attention 0.440 / 0.430, "
     "ours 0.416 / 0.443; ours discovers fastest.",
+    "motion-15": "Not a thesis experiment: its section 6.2 names the random walk as a limit "
+    "(\"does not reflect the ground truth in realistic conditions\"). Here the true targets "
+    "move persistently or flee the robot while every agent's beliefs still assume the "
+    "random walk (MODEL.md 13): who degrades least under the mismatch.",
     "team-21": "Not a thesis experiment: its section 6.2 proposes deploying several robots "
     "(here a team of 1, 2 or 4 sharing one field of view, MODEL.md 11).",
     "tradeoff": "Figs. 5.19, 5.20, Table 5.2 (J-bar, empty / cluttered): NBV m_p=3 0.504 / 0.517, "
@@ -123,7 +132,12 @@ def section(scenario: str, workers: int | None = None, from_saved: bool = False)
     # saved before the harness wrote paired.csv get the paired tables too.
     reference = reference_agent(run["agents"])
     paired = paired_table(pd.read_csv(out / "episodes.csv"), reference) if reference else None
+    episodes = pd.read_csv(out / "episodes.csv")
     lines.append(markdown(pd.read_csv(out / "summary.csv"), paired))
+    for key in get_scenario(scenario).paired_sweep:
+        baseline = f"{key}={get_scenario(scenario).sweep[key][0]}"
+        changes = point_change_table(episodes, baseline, reference)
+        lines.append(point_change_markdown(changes, baseline, reference))
     for path in figures:
         lines.append(f"![{path.stem}](figures/{scenario}/{path.name})")
     lines.append("")

@@ -11,6 +11,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
+from sb3_satgraph.world.motion import TARGET_MOTIONS
+
 BASELINE_AGENTS = ("random", "lawnmower", "greedy", "nbv1", "nbv3")
 OBSTACLES = ("empty", "cluttered")
 #: Team sizes of ``team-21`` (MODEL.md 11).
@@ -51,6 +53,9 @@ class Scenario:
     plots: tuple[str, ...] = ()
     agents: tuple[str, ...] = BASELINE_AGENTS
     episodes: int = 50
+    #: Swept options whose points meet the same episodes (the same seeds: the same maps,
+    #: starts and draws), so that the points can be compared episode by episode.
+    paired_sweep: tuple[str, ...] = ()
 
     def describe(
         self, overrides: dict[str, Any] | None = None, grid_sizes: set[int] | None = None
@@ -77,6 +82,14 @@ class Scenario:
             label = ",".join(f"{k}={v}" for k, v in zip(keys, values, strict=True)) or "all"
             out.append((label, options))
         return out
+
+    def seed_label(self, options: dict[str, Any], overrides: dict[str, Any] | None = None) -> str:
+        """What an episode's seed is derived from at the point with ``options`` (as
+        :meth:`points` gives them for ``overrides``): the point's label without the
+        :attr:`paired_sweep` options."""
+        skipped = set(overrides or {}) | set(self.paired_sweep)
+        keys = [k for k in self.sweep if k not in skipped]
+        return ",".join(f"{k}={options[k]}" for k in keys) or "all"
 
 
 def _search(size: int, figure: str) -> Scenario:
@@ -171,6 +184,22 @@ SCENARIOS: dict[str, Scenario] = {
                     ("thresholds",),
                 ),
             )
+        ),
+        Scenario(
+            name="motion-15",
+            description=(
+                "Targets that move otherwise than the beliefs assume: the SATGraph-SAT-v0 "
+                "set-up with random-walk, persistent and evasive targets (MODEL.md 13)"
+            ),
+            env=dict(
+                task="sat", grid_size=15, obstacles="cluttered", num_targets=(1, 6), max_steps=800
+            ),
+            sweep={"target_motion": TARGET_MOTIONS},
+            # The same maps, starts and random-walk draws under every motion (MODEL.md 13),
+            # so each agent's loss from the mismatch is paired episode by episode.
+            paired_sweep=("target_motion",),
+            plots=("discovered", "thresholds"),
+            agents=(*BASELINE_AGENTS, "hetero:sat"),
         ),
         Scenario(
             name="team-21",
