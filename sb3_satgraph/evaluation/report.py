@@ -295,14 +295,13 @@ def point_change_markdown(changes: pd.DataFrame, baseline_point: str, reference:
             f"J-bar at {point} minus at {baseline_point}, per episode (the same episodes); "
             "mean [95 % bootstrap interval]"
             + (
-                f"; then {reference}'s change minus the agent's (positive: {reference} "
-                "loses less)."
+                f"; then {reference}'s change minus the agent's (positive: {reference} loses less)."
                 if reference
                 else "."
             ),
             "",
             "| agent | change | "
-            + (f"{reference}'s change minus the agent's | {reference} loses | " if reference else "")
+            + (f"{reference}'s change minus the agent's | {reference} loses | " * bool(reference))
             + "episodes |",
             "|---|---|" + ("---|---|" if reference else "") + "---|",
         ]

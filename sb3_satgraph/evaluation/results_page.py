@@ -57,7 +57,7 @@ THESIS = {
     "NBV m_p=3 0.453 / 0.449, GCN 0.447 / 0.431, static attention 0.440 / 0.430, "
     "ours 0.416 / 0.443; ours discovers fastest.",
     "motion-15": "Not a thesis experiment: its section 6.2 names the random walk as a limit "
-    "(\"does not reflect the ground truth in realistic conditions\"). Here the true targets "
+    '("does not reflect the ground truth in realistic conditions"). Here the true targets '
     "move persistently or flee the robot while every agent's beliefs still assume the "
     "random walk (MODEL.md 13): who degrades least under the mismatch.",
     "team-21": "Not a thesis experiment: its section 6.2 proposes deploying several robots "
