@@ -142,10 +142,7 @@ def required_padding(config: WorldConfig) -> tuple[int, int]:
         Rows of ``x`` and columns of ``edge_index`` the observation must have.
     """
     if config.user_map is not None:
-        from sb3_satgraph.world.graph import LatticeGraph
-        from sb3_satgraph.world.maps import largest_free_component
-
-        graph = LatticeGraph(largest_free_component(config.user_map), 1.0)
+        graph = config.user_lattice()
         return graph.num_nodes + 1, graph.num_edges
     return default_max_nodes(config.grid_size), default_max_edges(config.grid_size)
 

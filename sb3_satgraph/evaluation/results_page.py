@@ -60,6 +60,9 @@ THESIS = {
     '("does not reflect the ground truth in realistic conditions"). Here the true targets '
     "move persistently or flee the robot while every agent's beliefs still assume the "
     "random walk (MODEL.md 13): who degrades least under the mismatch.",
+    "ros-building": "Not a thesis experiment: its section 6.2 names lattices as a limit. A "
+    "robot's own map (a ROS map_server map of a building floor, shipped with the package) "
+    "laid out as a lattice whose edges the walls cut (MODEL.md 12); the policy never saw it.",
     "team-21": "Not a thesis experiment: its section 6.2 proposes deploying several robots "
     "(here a team of 1, 2 or 4 sharing one field of view, MODEL.md 11).",
     "tradeoff": "Figs. 5.19, 5.20, Table 5.2 (J-bar, empty / cluttered): NBV m_p=3 0.504 / 0.517, "

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sb3_satgraph.world.motion import TARGET_MOTIONS
+from sb3_satgraph.world.ros_map import BUILDING_MAP
 
 BASELINE_AGENTS = ("random", "lawnmower", "greedy", "nbv1", "nbv3")
 OBSTACLES = ("empty", "cluttered")
@@ -198,6 +199,26 @@ SCENARIOS: dict[str, Scenario] = {
             # The same maps, starts and random-walk draws under every motion (MODEL.md 13),
             # so each agent's loss from the mismatch is paired episode by episode.
             paired_sweep=("target_motion",),
+            plots=("discovered", "thresholds"),
+            agents=(*BASELINE_AGENTS, "hetero:sat"),
+        ),
+        Scenario(
+            name="ros-building",
+            description=(
+                "Search and track on a ROS map_server map of a building floor (24 m x 18 m, "
+                "rooms off a corridor, thin walls), 1 to 6 targets (MODEL.md 12)"
+            ),
+            # A 1.5 m lattice (16x16, 167 free nodes) and the sensor and position scales of
+            # the training set-up in lattice steps (8 / 5.5 and 77 / 5.5 of them).
+            env=dict(
+                task="sat",
+                obstacles=str(BUILDING_MAP),
+                resolution=1.5,
+                sensor_range=2.2,
+                position_scale=21.0,
+                num_targets=(1, 6),
+                max_steps=800,
+            ),
             plots=("discovered", "thresholds"),
             agents=(*BASELINE_AGENTS, "hetero:sat"),
         ),

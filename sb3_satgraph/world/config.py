@@ -11,6 +11,7 @@ import math
 import os
 from dataclasses import dataclass, field
 from numbers import Integral, Real
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,7 @@ from sb3_satgraph.world.limits import MAX_GRID_SIZE as MAX_GRID_SIZE
 from sb3_satgraph.world.limits import MAX_LATTICE_POINTS as MAX_LATTICE_POINTS
 from sb3_satgraph.world.maps import largest_free_component, load_user_map
 from sb3_satgraph.world.motion import TARGET_MOTIONS
+from sb3_satgraph.world.ros_map import UNKNOWN_AS, is_ros_map, load_ros_map
 
 TASKS = ("search", "track", "sat")
 SEARCH_INITS = ("dense", "sparse", "mixed")
@@ -118,10 +120,12 @@ class WorldConfig:
         Lattice spacing in metres (> 0).
     obstacles : str, numpy.ndarray or os.PathLike
         ``"empty"``, ``"cluttered"``, a boolean occupancy array indexed ``[row, col]``
-        (true = occupied), or the path of a ``.txt`` (``.``/``#``) or image file (dark
+        (true = occupied), the path of a ``.txt`` (``.``/``#``) or image file (dark
         pixels are obstacles, fully transparent ones free; see
-        :func:`~sb3_satgraph.world.maps.load_user_map`). Any file that cannot be read as
-        a map is a ``ValueError`` naming ``obstacles`` and the path.
+        :func:`~sb3_satgraph.world.maps.load_user_map`), or of a ROS ``map_server``
+        ``.yaml`` (laid out at ``resolution``, walls cutting edges; see
+        :func:`~sb3_satgraph.world.ros_map.load_ros_map`). Any file that cannot be read
+        as a map is a ``ValueError`` naming ``obstacles`` and the path.
     obstacle_density : float
         Fraction of the area covered by random obstacles on ``"cluttered"`` maps, in [0, 1).
     num_targets : int or (int, int)
@@ -165,6 +169,8 @@ class WorldConfig:
     evade_range : float or None
         ``"evasive"``: metres from the nearest robot within which a target flees (> 0);
         ``None``: twice ``sensor_range``.
+    unknown_as : str
+        A ROS map's unknown pixels count as ``"occupied"`` or ``"free"``.
     """
 
     task: str = "sat"
@@ -190,7 +196,10 @@ class WorldConfig:
     target_motion: str = "random_walk"
     p_keep: float = 0.8
     evade_range: float | None = None
+    unknown_as: str = "occupied"
     user_map: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    #: ``(G, G, 4)`` edges a ROS map's walls cut between free cells (else None).
+    user_blocked: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -200,8 +209,21 @@ class WorldConfig:
         if self.resolution <= 0:
             raise ValueError(f"resolution must be > 0 metres, got {self.resolution}")
 
+        _choice("unknown_as", self.unknown_as, UNKNOWN_AS)
         if isinstance(self.obstacles, str) and self.obstacles in GENERATED_MAPS:
             grid_size = DEFAULT_GRID_SIZE if self.grid_size is None else self.grid_size
+        elif isinstance(self.obstacles, (str, os.PathLike)) and is_ros_map(Path(self.obstacles)):
+            lattice = load_ros_map(self.obstacles, self.resolution, self.unknown_as)
+            user_map = lattice.occupied
+            if self.grid_size is not None and user_map.shape[0] != self.grid_size:
+                raise ValueError(
+                    f"obstacles: the ROS map gives a {user_map.shape[0]}x{user_map.shape[0]} "
+                    f"lattice at resolution={self.resolution:g} m but grid_size="
+                    f"{self.grid_size}; pass grid_size=None to use the map's size"
+                )
+            grid_size = user_map.shape[0]
+            set_(self, "user_map", user_map)
+            set_(self, "user_blocked", lattice.blocked)
         elif isinstance(self.obstacles, (str, os.PathLike, np.ndarray, list)):
             user_map = load_user_map(self.obstacles)
             if self.grid_size is not None and user_map.shape[0] != self.grid_size:
@@ -345,8 +367,18 @@ class WorldConfig:
     def max_free_nodes(self) -> int:
         """Upper bound on the free nodes of any episode's map."""
         if self.user_map is not None:
-            return int((~largest_free_component(self.user_map)).sum())
+            return int((~largest_free_component(self.user_map, self.user_blocked)).sum())
         return self.grid_size * self.grid_size
+
+    def user_lattice(self):
+        """The :class:`~sb3_satgraph.world.graph.LatticeGraph` of a user map (its largest
+        free component), or None for generated maps."""
+        from sb3_satgraph.world.graph import LatticeGraph
+
+        if self.user_map is None:
+            return None
+        occupied = largest_free_component(self.user_map, self.user_blocked)
+        return LatticeGraph(occupied, self.resolution, self.user_blocked)
 
 
 #: Names of every world option (the keyword arguments of :class:`WorldConfig`). The env,

@@ -36,6 +36,9 @@ class LatticeGraph:
         component (see :func:`sb3_satgraph.world.maps.largest_free_component`).
     resolution : float
         Lattice spacing in metres.
+    blocked : numpy.ndarray, optional
+        ``(grid_size, grid_size, 4)`` bool: edges cut although both cells are free (a ROS
+        map's thin walls, :mod:`~sb3_satgraph.world.ros_map`), set on both ends.
 
     Attributes
     ----------
@@ -59,7 +62,9 @@ class LatticeGraph:
         ``T[k, k] = 1 - deg(k)/5``.
     """
 
-    def __init__(self, occupied: np.ndarray, resolution: float) -> None:
+    def __init__(
+        self, occupied: np.ndarray, resolution: float, blocked: np.ndarray | None = None
+    ) -> None:
         self.occupied = np.asarray(occupied, dtype=bool)
         self.grid_size = int(self.occupied.shape[0])
         self.resolution = float(resolution)
@@ -74,6 +79,8 @@ class LatticeGraph:
         targets = self.cells[:, None, :] + DIRECTIONS[None, :, :]
         inside = ((targets >= 0) & (targets < g)).all(axis=2)
         clipped = np.clip(targets, 0, g - 1)
+        if blocked is not None:
+            inside &= ~blocked[self.cells[:, 0], self.cells[:, 1]]
         self.neighbors = np.where(
             inside, self.node_of_cell[clipped[..., 0], clipped[..., 1]], -1
         ).astype(np.int64)

@@ -20,18 +20,46 @@ _FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
 _IMAGE_SUFFIXES = (".png", ".bmp", ".gif", ".pgm", ".ppm", ".tif", ".tiff", ".jpg", ".jpeg")
 
 
-def largest_free_component(occupied: np.ndarray) -> np.ndarray:
+def largest_free_component(occupied: np.ndarray, blocked: np.ndarray | None = None) -> np.ndarray:
     """Mark every free cell outside the largest 4-connected free component as occupied.
 
     Ties between equally large components go to the one containing the lowest row-major
-    cell, so the result is deterministic.
+    cell, so the result is deterministic. ``blocked`` ``(G, G, 4)`` marks edges between
+    free cells that do not connect them (a ROS map's thin walls).
     """
+    if blocked is not None and blocked.any():
+        return _largest_component_with_cuts(occupied, blocked)
     labels, count = ndimage.label(~occupied, structure=_FOUR_CONNECTED)
     if count == 0:
         return occupied.copy()
     sizes = np.bincount(labels.ravel())[1:]
     keep = 1 + int(np.argmax(sizes))
     return labels != keep
+
+
+def _largest_component_with_cuts(occupied: np.ndarray, blocked: np.ndarray) -> np.ndarray:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    free = ~occupied
+    node = np.full(occupied.shape, -1, dtype=np.int64)
+    node[free] = np.arange(int(free.sum()))
+    sources, targets = [], []
+    # North (+row) and east (+col) edges; each is stored once, the graph is undirected.
+    for direction, (d_row, d_col) in ((0, (1, 0)), (1, (0, 1))):
+        a = node[: node.shape[0] - d_row, : node.shape[1] - d_col]
+        b = node[d_row:, d_col:]
+        open_ = (a >= 0) & (b >= 0) & ~blocked[: a.shape[0], : a.shape[1], direction]
+        sources.append(a[open_])
+        targets.append(b[open_])
+    n = int(free.sum())
+    src, dst = np.concatenate(sources), np.concatenate(targets)
+    graph = coo_matrix((np.ones(len(src)), (src, dst)), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    keep = int(np.argmax(np.bincount(labels)))  # components are numbered in node order
+    result = np.ones(occupied.shape, dtype=bool)
+    result[free] = labels != keep
+    return result
 
 
 def empty_map(grid_size: int) -> np.ndarray:

@@ -16,7 +16,7 @@ import numpy as np
 from sb3_satgraph.world import model
 from sb3_satgraph.world.config import WorldConfig
 from sb3_satgraph.world.graph import Action, LatticeGraph
-from sb3_satgraph.world.maps import cluttered_map, empty_map, largest_free_component
+from sb3_satgraph.world.maps import cluttered_map, empty_map
 from sb3_satgraph.world.motion import TargetMotion
 from sb3_satgraph.world.sensing import field_of_view
 
@@ -83,8 +83,7 @@ class SearchTrackWorld:
         self._user_graph: LatticeGraph | None = None
         self._user_fov = None
         if config.user_map is not None:
-            occupied = largest_free_component(config.user_map)
-            self._user_graph = LatticeGraph(occupied, config.resolution)
+            self._user_graph = config.user_lattice()
             self._user_fov = field_of_view(
                 self._user_graph, config.sensor_range, config.line_of_sight
             )
