@@ -2,7 +2,8 @@
 
 SB3's actor-critic runs ``features_extractor -> mlp_extractor -> action_net / value_net``.
 Here the features extractor is the whole graph network (decode, encode, score the robot's
-neighbours) and returns ``[masked logits (4) | critic latent (hidden_dim)]``; the
+neighbours) and returns ``[masked logits (K) | critic latent (hidden_dim)]``, ``K`` the
+move slots of the env (4 on the lattice); the
 ``mlp_extractor`` only splits that vector, ``action_net`` is the identity (the logits are
 already the scores of the neighbours), and ``value_net`` is SB3's linear value head.
 Masking sits inside the network, so it holds in ``predict``, ``evaluate_policy``,
@@ -42,7 +43,10 @@ from sb3_satgraph.policies.decode import (
 from sb3_satgraph.policies.networks import NUM_LAYERS, SATGraphNetwork
 from sb3_satgraph.world.graph import Action
 
-NUM_ACTIONS = len(Action)  # one logit per move, in Action order
+#: Move slots of the lattice (one logit per move, in Action order); other graphs have up to
+#: :data:`MAX_SLOTS`, their ``Discrete(K)``.
+NUM_ACTIONS = len(Action)
+MAX_SLOTS = 16
 
 
 class SATGraphExtractor(BaseFeaturesExtractor):
@@ -77,7 +81,9 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         num_layers: int = NUM_LAYERS,
         kernels: str = "auto",
     ) -> None:
-        super().__init__(observation_space, features_dim=NUM_ACTIONS + hidden_dim)
+        num_slots = int(observation_space["neighbors"].shape[0])
+        super().__init__(observation_space, features_dim=num_slots + hidden_dim)
+        self.num_slots = num_slots
         if max_target_xi is not None:
             if isinstance(max_target_xi, bool) or not isinstance(max_target_xi, (int, float)):
                 raise ValueError(f"max_target_xi must be a number or None, got {max_target_xi!r}")
@@ -140,21 +146,29 @@ class SATGraphExtractor(BaseFeaturesExtractor):
 
 
 class LatentSplit(nn.Module):
-    """The ``mlp_extractor``: splits the extractor's output into actor and critic latents."""
+    """The ``mlp_extractor``: splits the extractor's output into actor and critic latents.
 
-    def __init__(self, critic_dim: int) -> None:
+    Parameters
+    ----------
+    critic_dim : int
+        Width of the critic latent (``hidden_dim``).
+    num_slots : int
+        Move slots ``K``: the first ``K`` features are the logits.
+    """
+
+    def __init__(self, critic_dim: int, num_slots: int = NUM_ACTIONS) -> None:
         super().__init__()
-        self.latent_dim_pi = NUM_ACTIONS
+        self.latent_dim_pi = num_slots
         self.latent_dim_vf = critic_dim
 
     def forward(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         return self.forward_actor(features), self.forward_critic(features)
 
     def forward_actor(self, features: th.Tensor) -> th.Tensor:
-        return features[:, :NUM_ACTIONS]
+        return features[:, : self.latent_dim_pi]
 
     def forward_critic(self, features: th.Tensor) -> th.Tensor:
-        return features[:, NUM_ACTIONS:]
+        return features[:, self.latent_dim_pi :]
 
 
 def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -171,8 +185,17 @@ def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -
             f"{observation_space['x'].shape}; a team env's joint observation (a leading "
             "robot axis) is split into one slot per robot by sb3_satgraph.envs.TeamVecEnv"
         )
-    if not isinstance(action_space, spaces.Discrete) or action_space.n != NUM_ACTIONS:
-        raise ValueError(f"action_space must be Discrete(4), got {action_space}")
+    slots = observation_space["neighbors"].shape
+    if len(slots) != 1 or not 1 <= slots[0] <= MAX_SLOTS:
+        raise ValueError(
+            f"observation_space: neighbors must be (K,) with K in [1, {MAX_SLOTS}] move "
+            f"slots, got {slots}"
+        )
+    if not isinstance(action_space, spaces.Discrete) or action_space.n != slots[0]:
+        raise ValueError(
+            f"action_space must be Discrete({slots[0]}), one action per move slot of the "
+            f"observation's neighbors, got {action_space}"
+        )
 
 
 def _acting_mode() -> contextlib.AbstractContextManager:
@@ -297,7 +320,8 @@ class _GraphPolicyMixin:
             return super().forward(*args, **kwargs)
 
     def _build_mlp_extractor(self) -> None:
-        self.mlp_extractor = LatentSplit(self.features_extractor.network.hidden_dim)
+        extractor = self.features_extractor
+        self.mlp_extractor = LatentSplit(extractor.network.hidden_dim, extractor.num_slots)
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
@@ -365,7 +389,9 @@ class _GraphPolicyMixin:
         SB3's ``predict`` refuses observations whose shapes differ from the space the
         model was trained with; the graph network itself is size-agnostic, so this
         method feeds it directly. It returns an int array of actions, ``()`` for a single
-        observation or ``(B,)`` for a batch.
+        observation or ``(B,)`` for a batch. The observation may also have another number
+        of move slots ``K`` than the model's (a lattice model on a PRM graph, MODEL.md 12):
+        the network scores whatever neighbours it is given.
 
         Raises
         ------
@@ -382,8 +408,20 @@ class _GraphPolicyMixin:
         if single:
             tensors = {key: value.unsqueeze(0) for key, value in tensors.items()}
         self.set_training_mode(False)
+        slots = tensors["neighbors"].shape[-1]
         with th.no_grad():
-            actions = self._predict(tensors, deterministic=deterministic)
+            if slots == self.features_extractor.num_slots:
+                actions = self._predict(tensors, deterministic=deterministic)
+            else:
+                with _acting_mode():
+                    logits = self.features_extractor(tensors)[:, :slots]
+                    # The probabilities' argmax, as _predict_action's (same ties).
+                    distribution = th.distributions.Categorical(logits=logits, validate_args=False)
+                    actions = (
+                        th.argmax(distribution.probs, dim=1)
+                        if deterministic
+                        else distribution.sample()
+                    )
         actions = actions.cpu().numpy().astype(np.int64)
         return actions[0] if single else actions
 
