@@ -9,7 +9,7 @@ import numpy as np
 from sb3_satgraph.baselines.base import Agent
 from sb3_satgraph.world import model
 from sb3_satgraph.world.futures import FutureBatch, FutureSimulator
-from sb3_satgraph.world.graph import LatticeGraph
+from sb3_satgraph.world.graph import WorldGraph
 
 
 def viewpoint_gains(world, w_search: float = 1.0, w_track: float = 1.0) -> np.ndarray:
@@ -107,12 +107,12 @@ def greedy_scores(
 
 
 def moves_towards(
-    graph: LatticeGraph, robots: np.ndarray, goals: np.ndarray, tie_draws: np.ndarray
+    graph: WorldGraph, robots: np.ndarray, goals: np.ndarray, tie_draws: np.ndarray
 ) -> np.ndarray:
     """``(B,)`` first moves of shortest paths from ``robots`` to ``goals`` (a random valid
     move where the goal is the robot's node or out of reach), ties broken by
-    ``tie_draws`` ``(B, 4)``."""
-    neighbors = graph.neighbors[robots]  # (B, 4)
+    ``tie_draws`` ``(B, K)``."""
+    neighbors = graph.neighbors[robots]  # (B, K)
     valid = neighbors >= 0
     hops = graph.hop_distances
     to_goal = hops[np.maximum(neighbors, 0), goals[:, None]]
@@ -145,7 +145,7 @@ def greedy_moves(
     simulator : FutureSimulator
         Their dynamics (the graph, the field of view, the options).
     tie_draws : numpy.ndarray
-        ``(B, 4)`` uniforms in [0, 1).
+        ``(B, K)`` uniforms in [0, 1) (K: the graph's move slots).
     search_weight, track_weight : float
         Weights of the two gains, as :class:`GreedyAgent`'s.
 

@@ -45,6 +45,9 @@ class LawnmowerAgent(Agent):
     around obstacles; unreachable lane cells are skipped. A team splits the lanes into
     contiguous blocks, one per robot in robot order (:func:`split_lanes`), and each robot
     sweeps its own block.
+
+    Lanes need a lattice: on any other world graph (MODEL.md 12) :meth:`reset` raises a
+    ``ValueError``.
     """
 
     name = "lawnmower"
@@ -52,6 +55,11 @@ class LawnmowerAgent(Agent):
     def reset(self, env: Any, seed: int | None = None) -> None:
         super().reset(env, seed)
         graph = self.world.graph
+        if not graph.is_lattice:
+            raise ValueError(
+                "agent 'lawnmower' sweeps the lanes of a square lattice; this env's graph is "
+                "not one (graph=...): use greedy or nbv on other graphs"
+            )
         g = graph.grid_size
         reach = max(1, int(math.floor(self.world.config.sensor_range / graph.resolution)))
         #: Each robot's lanes (rows of the lattice), in robot order.

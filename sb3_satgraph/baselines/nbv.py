@@ -109,7 +109,7 @@ class NBVAgent(Agent):
         beliefs = world.beliefs[relevant][None]  # (K, M', N)
         undetected = np.ones((1, len(relevant)))
         for depth in range(1, self.horizon + 1):
-            nxt = graph.neighbors[position]  # (K, 4)
+            nxt = graph.neighbors[position]  # (prefixes, move slots)
             parent, action = np.nonzero(nxt >= 0)
             position = nxt[parent, action]
             position_ok = in_sub[position]

@@ -150,8 +150,9 @@ class RolloutAgent(Agent):
         steps = min(self.horizon, remaining)
         rng = self.rng
         # Every draw is made per future and shared by all candidates.
-        walk = rng.integers(5, size=(steps, samples, slots))
-        ties = rng.random((steps, samples, 4))
+        # The random walk's d + 1 outcomes (5 on the lattice) and one tie draw per slot.
+        walk = rng.integers(sim.graph.walk_degree + 1, size=(steps, samples, slots))
+        ties = rng.random((steps, samples, sim.graph.num_slots))
         detect = rng.random((steps, samples, slots)) if cfg.p_detect < 1.0 else None
         self._first_ties = ties[0, 0]
 

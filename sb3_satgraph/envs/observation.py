@@ -141,6 +141,12 @@ def required_padding(config: WorldConfig) -> tuple[int, int]:
     tuple of int
         Rows of ``x`` and columns of ``edge_index`` the observation must have.
     """
+    if config.user_graph is not None:
+        return config.user_graph.num_nodes + 1, config.user_graph.num_edges
+    if not config.is_lattice:
+        # A PRM: at most prm_nodes nodes, each with at most min(K, 2 prm_k) edges.
+        nodes = config.prm_nodes
+        return nodes + 1, nodes * min(config.num_slots, 2 * config.prm_k)
     if config.user_map is not None:
         graph = config.user_lattice()
         return graph.num_nodes + 1, graph.num_edges
@@ -220,7 +226,7 @@ def check_observation_bounds(
     ValueError
         If a bound could be exceeded, or the channel names are invalid.
     """
-    extent = (config.grid_size - 1) * config.resolution / config.position_scale
+    extent = config.position_extent / config.position_scale
     if extent > MAX_ABS_OFFSET:
         raise ValueError(
             f"position_scale={config.position_scale} is too small for this map: "
@@ -250,9 +256,15 @@ def check_observation_bounds(
 
 
 def observation_space(
-    max_nodes: int, max_edges: int, channels: tuple[str, ...] = (), team_column: bool = False
+    max_nodes: int,
+    max_edges: int,
+    channels: tuple[str, ...] = (),
+    team_column: bool = False,
+    num_slots: int = 4,
 ) -> spaces.Dict:
-    """The observation space for a given padding, set of extra channels and team column.
+    """The observation space for a given padding, set of extra channels, team column and
+    number of move slots K (``neighbors`` and ``action_mask`` are ``(K,)``; 4 on the
+    lattice).
 
     Its bounds do not depend on the map (nor on the team's size), so two environments with
     the same padding and columns have equal spaces and a model trained on one loads on the
@@ -273,8 +285,8 @@ def observation_space(
             "edge_index": spaces.Box(0.0, last, (2, max_edges), dtype=f32),
             "edge_mask": spaces.Box(0.0, 1.0, (max_edges,), dtype=f32),
             "robot": spaces.Box(0.0, last, (1,), dtype=f32),
-            "neighbors": spaces.Box(-1.0, last, (4,), dtype=f32),
-            "action_mask": spaces.Box(0.0, 1.0, (4,), dtype=f32),
+            "neighbors": spaces.Box(-1.0, last, (num_slots,), dtype=f32),
+            "action_mask": spaces.Box(0.0, 1.0, (num_slots,), dtype=f32),
         }
     )
 

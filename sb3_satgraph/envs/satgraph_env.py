@@ -99,7 +99,7 @@ def resolve_env_options(
     cell_pixels = _integer("render_cell_pixels", render_cell_pixels)
     if cell_pixels < 4:
         raise ValueError(f"render_cell_pixels must be >= 4, got {cell_pixels}")
-    g = config.grid_size
+    g = config.frame_cells
     if cell_pixels * g > MAX_FRAME_PIXELS:
         raise ValueError(
             f"render_cell_pixels={cell_pixels} on a {g}x{g} map gives frames wider "
@@ -108,46 +108,67 @@ def resolve_env_options(
     return EnvOptions(config, max_nodes, max_edges, channels, cell_pixels)
 
 
-def check_action(action: Any) -> int:
-    """``action`` as a direction 0..3 (an :class:`~sb3_satgraph.world.graph.Action`).
+def check_action(action: Any, num_slots: int = len(Action)) -> int:
+    """``action`` as a move slot ``0 .. K-1`` (on the lattice, K = 4, an
+    :class:`~sb3_satgraph.world.graph.Action` direction).
 
     Raises
     ------
     ValueError
-        If ``action`` is not an integer in 0..3 (integral floats and 0-d arrays pass).
+        If ``action`` is not an integer in 0..K-1 (integral floats and 0-d arrays pass).
     """
+    last = num_slots - 1
     try:
         direction = int(action)
     except (TypeError, ValueError):
-        raise ValueError(f"action must be an integer in 0..3, got {action!r}") from None
-    if not 0 <= direction < len(Action) or direction != action:
-        raise ValueError(f"action must be an integer in 0..3, got {action!r}")
+        raise ValueError(f"action must be an integer in 0..{last}, got {action!r}") from None
+    if not 0 <= direction < num_slots or direction != action:
+        raise ValueError(f"action must be an integer in 0..{last}, got {action!r}")
     return direction
+
+
+def node_coordinates(world: SearchTrackWorld, nodes: np.ndarray) -> np.ndarray:
+    """Where ``nodes`` are, as ``info`` reports them: ``(row, col)`` int64 lattice cells on
+    the lattice, ``(x, y)`` float64 metres on any other graph."""
+    graph = world.graph
+    return graph.cells[nodes] if graph.is_lattice else graph.positions[nodes]
 
 
 def world_info(world: SearchTrackWorld, invalid_action: bool, robot: int = 0) -> dict[str, Any]:
     """The ``info`` dict of MODEL.md 6 for robot ``robot`` (an index in robot order).
 
     ``targets`` is padded to the config's largest target count: a vector env stacks every
-    info value into one array, so its shape must not change with the episode's count.
+    info value into one array, so its shape must not change with the episode's count. On
+    the lattice ``robot`` and ``targets`` are int64 ``(row, col)`` cells (padding -1); on
+    any other graph float64 ``(x, y)`` node positions in metres (padding NaN), and
+    ``robot_node`` / ``target_nodes`` hold the node indices (padding -1).
     """
-    cells = world.graph.cells
-    targets = np.full((world.config.max_targets, 2), -1, dtype=np.int64)
-    targets[: world.num_targets] = cells[world.targets]
+    config = world.config
+    if config.is_lattice:
+        targets = np.full((config.max_targets, 2), -1, dtype=np.int64)
+    else:
+        targets = np.full((config.max_targets, 2), np.nan)
+    targets[: world.num_targets] = node_coordinates(world, world.targets)
+    extra = {}
+    if not config.is_lattice:
+        nodes = np.full(config.max_targets, -1, dtype=np.int64)
+        nodes[: world.num_targets] = world.targets
+        extra = {"robot_node": int(world.robots[robot]), "target_nodes": nodes}
     return {
         "search_entropy": world.search_entropy_total,
         "track_entropy": world.track_entropy_total,
         "n_discovered": world.n_discovered,
         "num_targets": world.num_targets,
-        "robot": cells[world.robots[robot]].copy(),
+        "robot": node_coordinates(world, world.robots[robot]).copy(),
         "targets": targets,
         "invalid_action": invalid_action,
         "step": world.t,
+        **extra,
     }
 
 
 class SATGraphEnv(gym.Env):
-    """Search for and track moving targets on the lattice graph of a map.
+    """Search for and track moving targets on the graph of a map (MODEL.md 1-7, 12).
 
     Every option of :class:`sb3_satgraph.world.WorldConfig` is a keyword argument
     (``task``, ``grid_size``, ``obstacles``, ``num_targets``, ...), plus the ones below.
@@ -177,17 +198,21 @@ class SATGraphEnv(gym.Env):
     Notes
     -----
     Observation: a ``Dict`` of float32 ``Box`` es (MODEL.md 7), see
-    :mod:`sb3_satgraph.envs.observation`. Action: ``Discrete(4)``, the
-    :class:`~sb3_satgraph.world.graph.Action` values 0 north (+row), 1 east, 2 south,
-    3 west; a masked action leaves the robot in place and sets ``info["invalid_action"]``.
-    ``action_masks()`` serves sb3-contrib's MaskablePPO.
+    :mod:`sb3_satgraph.envs.observation`. Action: ``Discrete(K)``, K = ``max_degree``
+    (MODEL.md 12). On the lattice K = 4, the :class:`~sb3_satgraph.world.graph.Action`
+    values 0 north (+row), 1 east, 2 south, 3 west; on any other graph (``graph=``) slot i
+    is the robot's i-th neighbour in order of bearing clockwise from north (+y), ties by
+    node index. A masked action leaves the robot in place and sets
+    ``info["invalid_action"]``. ``action_masks()`` serves sb3-contrib's MaskablePPO.
 
     Info: ``search_entropy``, ``track_entropy`` (bits, float), ``n_discovered``,
-    ``num_targets``, ``step`` (int), ``invalid_action`` (bool), ``robot`` (``(2,)``
-    ``(row, col)``) and ``targets``: ``(max_targets, 2)`` int64 ``(row, col)`` of the true
-    targets, rows ``num_targets ..`` padded with -1. Every value has the same type and
-    shape in every episode of an env, so Gymnasium's vector envs (``gym.make_vec``) can
-    stack them.
+    ``num_targets``, ``step`` (int), ``invalid_action`` (bool), ``robot`` (``(2,)``) and
+    ``targets`` (``(max_targets, 2)``, rows ``num_targets ..`` padded). On the lattice they
+    are int64 ``(row, col)`` cells, padded with -1; on any other graph float64 ``(x, y)``
+    node positions in metres, padded with NaN, plus ``robot_node`` (int) and
+    ``target_nodes`` (``(max_targets,)`` int64, padded with -1). Every value has the same
+    type and shape in every episode of an env, so Gymnasium's vector envs
+    (``gym.make_vec``) can stack them.
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 8}
@@ -223,9 +248,12 @@ class SATGraphEnv(gym.Env):
             self.max_nodes, self.max_edges, self.config.position_scale, self.observation_channels
         )
         self.observation_space = observation_space(
-            self.max_nodes, self.max_edges, self.observation_channels
+            self.max_nodes,
+            self.max_edges,
+            self.observation_channels,
+            num_slots=self.config.num_slots,
         )
-        self.action_space = gym.spaces.Discrete(len(Action))
+        self.action_space = gym.spaces.Discrete(self.config.num_slots)
         self._cell_pixels = options.render_cell_pixels
         self._renderer = None
         self._figure = None
@@ -253,7 +281,7 @@ class SATGraphEnv(gym.Env):
         """Move the robot one edge (MODEL.md 2)."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        result = self.world.step(check_action(action))
+        result = self.world.step(check_action(action, self.config.num_slots))
         self._invalid = result.invalid_action
         self._trail.append(self.world.robot)
         del self._trail[: -self.TRAIL_LENGTH]
@@ -268,7 +296,7 @@ class SATGraphEnv(gym.Env):
         )
 
     def action_masks(self) -> np.ndarray:
-        """``(4,)`` bool mask of the valid directions (sb3-contrib's MaskablePPO)."""
+        """``(K,)`` bool mask of the valid moves (sb3-contrib's MaskablePPO)."""
         return self.world.action_mask()
 
     def render(self) -> np.ndarray | None:

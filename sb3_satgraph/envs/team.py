@@ -18,21 +18,26 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from sb3_satgraph.envs.observation import ObservationBuilder, has_team_column, observation_space
-from sb3_satgraph.envs.satgraph_env import check_action, resolve_env_options, world_info
+from sb3_satgraph.envs.satgraph_env import (
+    check_action,
+    node_coordinates,
+    resolve_env_options,
+    world_info,
+)
 from sb3_satgraph.world.graph import Action
 from sb3_satgraph.world.world import SearchTrackWorld
 
 
 class MoveSpace(spaces.Discrete):
-    """``Discrete(4)`` whose ``sample(mask=...)`` also takes the observation's ``action_mask``.
+    """``Discrete(K)`` whose ``sample(mask=...)`` also takes the observation's ``action_mask``.
 
     Every observation value is float32 (SB3 sees only ``Box`` es), but Gymnasium's
     ``Discrete.sample`` wants an int8 mask; PettingZoo's API test samples with the mask of
     the observation. A mask of any dtype is read as "valid where > 0.5".
     """
 
-    def __init__(self) -> None:
-        super().__init__(len(Action))
+    def __init__(self, num_slots: int = len(Action)) -> None:
+        super().__init__(num_slots)
 
     def sample(self, mask: np.ndarray | None = None, probability: np.ndarray | None = None):
         if mask is not None:
@@ -64,13 +69,15 @@ class SATGraphTeamEnv(ParallelEnv):
     padded graph Dict of MODEL.md 7 seen from robot i (``is_robot``, ``dx``, ``dy``,
     ``robot``, ``neighbors``, ``action_mask`` are its own); when R > 1, ``x`` has one more
     column after the thesis's six, the number of *other* robots on each node. Action: a
-    ``Discrete(4)`` direction per robot; a masked one leaves that robot in place. Every
+    ``Discrete(K)`` move slot per robot (a direction on the lattice, K = 4; MODEL.md 12 on
+    other graphs); a masked one leaves that robot in place. Every
     robot gets the team's reward; terminations and truncations are those of the
     single-robot env, the same for every agent, and all agents leave ``agents`` together.
 
-    Info of ``robot_i``: the single-robot env's keys, with ``robot`` (``(2,)`` row, col) and
-    ``invalid_action`` robot i's own, plus ``robots``: ``(R, 2)`` int64 lattice coordinates
-    of every robot in robot order.
+    Info of ``robot_i``: the single-robot env's keys, with ``robot`` and ``invalid_action``
+    (and ``robot_node`` off the lattice) robot i's own, plus ``robots``: ``(R, 2)``
+    coordinates of every robot in robot order (int64 lattice cells on the lattice, float64
+    positions in metres on other graphs, as ``robot``).
 
     The episode is fixed by the seed passed to ``reset`` (a seed for the env's own numpy
     generator, which draws each episode's seed, as in SATGraphEnv).
@@ -124,10 +131,16 @@ class SATGraphTeamEnv(ParallelEnv):
         # One observation space object for all agents (its padded bounds can be large);
         # one action space per agent, so that each can be seeded on its own.
         space = observation_space(
-            self.max_nodes, self.max_edges, self.observation_channels, team_column
+            self.max_nodes,
+            self.max_edges,
+            self.observation_channels,
+            team_column,
+            num_slots=self.config.num_slots,
         )
         self.observation_spaces = dict.fromkeys(self.possible_agents, space)
-        self.action_spaces = {agent: MoveSpace() for agent in self.possible_agents}
+        self.action_spaces = {
+            agent: MoveSpace(self.config.num_slots) for agent in self.possible_agents
+        }
         self._cell_pixels = options.render_cell_pixels
         self._renderer = None
         self._np_random: np.random.Generator | None = None
@@ -139,7 +152,7 @@ class SATGraphTeamEnv(ParallelEnv):
         return self.observation_spaces[agent]
 
     def action_space(self, agent: str) -> spaces.Discrete:
-        """``Discrete(4)`` of ``agent`` (the same object every call)."""
+        """``Discrete(K)`` of ``agent`` (the same object every call; K = 4 on the lattice)."""
         return self.action_spaces[agent]
 
     def reset(
@@ -168,7 +181,7 @@ class SATGraphTeamEnv(ParallelEnv):
         Parameters
         ----------
         actions : dict
-            One direction 0..3 per live agent.
+            One move slot 0..K-1 per live agent (a direction 0..3 on the lattice).
         """
         if not self._started:
             raise RuntimeError("call reset() before step()")
@@ -181,7 +194,7 @@ class SATGraphTeamEnv(ParallelEnv):
                 f"actions must hold one action for each of {self.agents}; "
                 f"missing {missing}, unknown {unknown}"
             )
-        moves = [check_action(actions[agent]) for agent in self.agents]
+        moves = [check_action(actions[agent], self.config.num_slots) for agent in self.agents]
         result = self.world.step(moves)
         self._invalid = list(result.invalid_actions)
         for trail, node in zip(self._trails, self.world.robots, strict=True):
@@ -218,7 +231,7 @@ class SATGraphTeamEnv(ParallelEnv):
         return dict(zip(self.possible_agents, self._builder.build_all(self.world), strict=True))
 
     def _infos(self) -> dict[str, dict[str, Any]]:
-        robots = self.world.graph.cells[self.world.robots]
+        robots = node_coordinates(self.world, self.world.robots)
         return {
             agent: {**world_info(self.world, self._invalid[i], robot=i), "robots": robots.copy()}
             for i, agent in enumerate(self.possible_agents)
@@ -254,9 +267,9 @@ class TeamJointEnv(gym.Env):
     -----
     Observation: every robot's observation of :class:`SATGraphTeamEnv` stacked on a
     leading robot axis (``x`` is ``(R, max_nodes, features)``), robot order. Action: a
-    ``MultiDiscrete([4] * R)`` joint move. Reward: the team's. Info: robot 0's info of the
+    ``MultiDiscrete([K] * R)`` joint move. Reward: the team's. Info: robot 0's info of the
     team env (``robots`` holds every robot's cell) plus ``invalid_actions``, the ``(R,)``
-    flags of every robot. ``action_masks()`` is ``(R, 4)``. Seeding as for the team env.
+    flags of every robot. ``action_masks()`` is ``(R, K)``. Seeding as for the team env.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": SATGraphTeamEnv.metadata["render_fps"]}
@@ -268,7 +281,7 @@ class TeamJointEnv(gym.Env):
         #: One robot's observation space (the space of a :class:`TeamVecEnv` slot).
         self.robot_observation_space = self.team.observation_space(self.team.possible_agents[0])
         self.observation_space = stacked_space(self.robot_observation_space, self.num_robots)
-        self.action_space = spaces.MultiDiscrete([len(Action)] * self.num_robots)
+        self.action_space = spaces.MultiDiscrete([self.team.config.num_slots] * self.num_robots)
 
     @property
     def config(self):
@@ -309,7 +322,7 @@ class TeamJointEnv(gym.Env):
         )
 
     def action_masks(self) -> np.ndarray:
-        """``(R, 4)`` bool: the valid directions of every robot, robot order."""
+        """``(R, K)`` bool: the valid moves of every robot, robot order."""
         return np.stack([self.world.action_mask(i) for i in range(self.num_robots)])
 
     def render(self) -> np.ndarray | None:

@@ -37,7 +37,9 @@ class RepadObservation(gym.ObservationWrapper):
                 f"max_edges={max_edges} cannot hold this env's maps (up to {inner.max_edges})"
             )
         self.max_nodes, self.max_edges = max_nodes, max_edges
-        self.observation_space = observation_space(max_nodes, max_edges, inner.observation_channels)
+        self.observation_space = observation_space(
+            max_nodes, max_edges, inner.observation_channels, num_slots=inner.config.num_slots
+        )
 
     def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return repad_observation(observation, self.max_nodes, self.max_edges)

@@ -134,7 +134,10 @@ class _Trace:
         self.track.append(world.track_entropy_total)
         self.found.append(world.n_discovered)
         self.target_h.append(metrics.target_entropy_sum(world.belief_entropies, world.known, n))
-        self.distances.append(_mean_pairwise_distance(world.graph.cells[world.targets]))
+        graph = world.graph
+        # Lattice steps on the lattice; on other graphs metres over the graph's spacing.
+        where = graph.cells if graph.is_lattice else graph.positions / graph.spacing
+        self.distances.append(_mean_pairwise_distance(where[world.targets]))
 
     def result(self) -> EpisodeResult:
         world, env = self.env.world, self.env

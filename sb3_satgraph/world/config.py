@@ -171,6 +171,31 @@ class WorldConfig:
         ``None``: twice ``sensor_range``.
     unknown_as : str
         A ROS map's unknown pixels count as ``"occupied"`` or ``"free"``.
+    graph : None, str, networkx.Graph or os.PathLike
+        The world graph (MODEL.md 12). ``None``: the square lattice of the map (MODEL.md
+        1). ``"prm"``: a probabilistic roadmap on the map (``obstacles``), drawn per
+        episode from the map's stream (:func:`~sb3_satgraph.world.sources.prm_graph`). A
+        ``networkx.Graph`` whose nodes carry positions (``x``, ``y`` or ``pos``, metres),
+        or the path of a ``.graphml`` / node-link ``.json`` file of one
+        (:func:`~sb3_satgraph.world.sources.load_user_graph`): the same graph every
+        episode; a user map given as ``obstacles`` (array, file, ROS yaml) is its map for
+        ``line_of_sight``, a generated one (``"cluttered"``, ``"empty"``) is ignored, and
+        ``grid_size`` must be left ``None`` (it becomes the side of the smallest square
+        lattice with as many points, which sets the default ``max_steps``).
+    max_degree : int or None
+        K, the move slots (the action space ``Discrete(K)``), in [1, 16]. ``None``: 4 on
+        the lattice, the graph's largest degree on a user graph, ``min(2 prm_k, 16)`` on a
+        PRM. On the lattice it may be raised above 4 (slots 4 .. K-1 always masked); a user
+        graph with a node of larger degree is refused; a PRM drops each node's longest
+        edges beyond K.
+    prm_nodes : int or None
+        ``"prm"``: points drawn, in [2, 10^5]; ``None``: 2/3 of the map's lattice points
+        (150 on 15x15).
+    prm_k : int or None
+        ``"prm"``: nearest neighbours each point is joined to, in [1, 16]; ``None``: 6.
+    prm_radius : float or None
+        ``"prm"``: metres within which points are joined (> 0); ``None``: 3 x
+        ``resolution``.
     """
 
     task: str = "sat"
@@ -197,12 +222,24 @@ class WorldConfig:
     p_keep: float = 0.8
     evade_range: float | None = None
     unknown_as: str = "occupied"
+    graph: Any = None
+    max_degree: int | None = None
+    prm_nodes: int | None = None
+    prm_k: int | None = None
+    prm_radius: float | None = None
     user_map: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
     #: ``(G, G, 4)`` edges a ROS map's walls cut between free cells (else None).
     user_blocked: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    #: The user graph (a :class:`~sb3_satgraph.world.graph.WorldGraph`), loaded once.
+    user_graph: Any = field(default=None, init=False, repr=False, compare=False)
+    #: A user or ROS map as an :class:`~sb3_satgraph.world.graph.OccupancyGrid` in the
+    #: world's frame (PRMs and a user graph's line of sight), else None.
+    map_occupancy: Any = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        given_grid_size = self.grid_size
+        ros_pixels = None
         _choice("task", self.task, TASKS)
         _choice("search_init", self.search_init, SEARCH_INITS)
         set_(self, "resolution", _number("resolution", self.resolution))
@@ -224,6 +261,7 @@ class WorldConfig:
             grid_size = user_map.shape[0]
             set_(self, "user_map", user_map)
             set_(self, "user_blocked", lattice.blocked)
+            ros_pixels = lattice.pixels
         elif isinstance(self.obstacles, (str, os.PathLike, np.ndarray, list)):
             user_map = load_user_map(self.obstacles)
             if self.grid_size is not None and user_map.shape[0] != self.grid_size:
@@ -243,6 +281,8 @@ class WorldConfig:
             raise ValueError(f"grid_size must be >= 2, got {grid_size}")
         check_grid_size("grid_size", grid_size)
         set_(self, "grid_size", grid_size)
+        self._check_graph(given_grid_size, ros_pixels)
+        grid_size = self.grid_size
 
         density = _number("obstacle_density", self.obstacle_density)
         if not 0.0 <= density < 1.0:
@@ -251,21 +291,28 @@ class WorldConfig:
         set_(self, "num_targets", parse_target_range(self.num_targets))
         if self.num_targets[1] > MAX_TARGETS:
             raise ValueError(f"num_targets must be <= {MAX_TARGETS}, got {self.num_targets[1]}")
-        if self.num_targets[1] * grid_size * grid_size > MAX_BELIEF_ENTRIES:
+        nodes = grid_size * grid_size if self.graph is None else self.max_free_nodes
+        if self.num_targets[1] * nodes > MAX_BELIEF_ENTRIES:
             raise ValueError(
-                f"num_targets={self.num_targets[1]} on a {grid_size}x{grid_size} map needs "
+                f"num_targets={self.num_targets[1]} on a map of up to {nodes} nodes needs "
                 f"beliefs of more than {MAX_BELIEF_ENTRIES:.0e} entries; allowed: num_targets "
-                f"<= {MAX_BELIEF_ENTRIES // (grid_size * grid_size)} on this map"
+                f"<= {MAX_BELIEF_ENTRIES // nodes} on this map"
             )
 
         sensor_range = _number("sensor_range", self.sensor_range)
         if sensor_range <= 0:
             raise ValueError(f"sensor_range must be > 0 metres, got {sensor_range}")
         set_(self, "sensor_range", sensor_range)
-        self._check_field_of_view(grid_size)
+        if self.graph is None:
+            self._check_field_of_view(grid_size)
         if not isinstance(self.line_of_sight, (bool, np.bool_)):
             raise ValueError(f"line_of_sight must be True or False, got {self.line_of_sight!r}")
         set_(self, "line_of_sight", bool(self.line_of_sight))
+        if self.line_of_sight and self.user_graph is not None and self.map_occupancy is None:
+            raise ValueError(
+                "line_of_sight: a user graph without a map has nothing to block the view; "
+                "pass its map as obstacles (an array, a map file or a ROS map.yaml)"
+            )
 
         p_detect = _number("p_detect", self.p_detect)
         if not 0.0 < p_detect <= 1.0:
@@ -324,6 +371,111 @@ class WorldConfig:
                 raise ValueError(f"max_steps must be in [1, {MAX_STEPS}], got {max_steps}")
             set_(self, "max_steps", max_steps)
 
+    def _check_graph(self, given_grid_size: Any, ros_pixels: Any) -> None:
+        """Validate ``graph``, ``max_degree`` and the ``prm_*`` options (MODEL.md 12)."""
+        from sb3_satgraph.world.graph import MAX_DEGREE, OccupancyGrid
+        from sb3_satgraph.world.sources import MAX_GRAPH_NODES, load_user_graph
+
+        set_ = object.__setattr__
+        graph = self.graph
+        prm = isinstance(graph, str) and graph == "prm"
+        if not prm:
+            for name in ("prm_nodes", "prm_k", "prm_radius"):
+                if getattr(self, name) is not None:
+                    raise ValueError(f"{name} is an option of graph='prm', got graph={graph!r}")
+        max_degree = self.max_degree
+        if max_degree is not None:
+            max_degree = _integer("max_degree", max_degree)
+            low = 4 if graph is None else 1
+            if not low <= max_degree <= MAX_DEGREE:
+                raise ValueError(
+                    f"max_degree must be in [{low}, {MAX_DEGREE}] (move slots) on "
+                    f"{'the lattice' if graph is None else 'this graph'}, got {max_degree}"
+                )
+        if graph is None:
+            set_(self, "max_degree", 4 if max_degree is None else max_degree)
+            return
+        if isinstance(graph, bool):
+            raise ValueError(
+                f"graph must be None, 'prm', a networkx.Graph or a path, got {graph!r}"
+            )
+        g, res = self.grid_size, self.resolution
+        occupancy = ros_pixels
+        if occupancy is None and self.user_map is not None:
+            occupied = largest_free_component(self.user_map, self.user_blocked)
+            occupancy = OccupancyGrid(occupied, res, (-0.5 * res, -0.5 * res))
+        set_(self, "map_occupancy", occupancy)
+        if prm:
+            nodes = 2 * g * g // 3 if self.prm_nodes is None else self.prm_nodes
+            nodes = _integer("prm_nodes", nodes)
+            if not 2 <= nodes <= MAX_GRAPH_NODES:
+                raise ValueError(f"prm_nodes must be in [2, {MAX_GRAPH_NODES}], got {nodes}")
+            k = _integer("prm_k", 6 if self.prm_k is None else self.prm_k)
+            if not 1 <= k <= MAX_DEGREE:
+                raise ValueError(f"prm_k must be in [1, {MAX_DEGREE}], got {k}")
+            radius = _number(
+                "prm_radius", 3.0 * res if self.prm_radius is None else self.prm_radius
+            )
+            if radius <= 0:
+                raise ValueError(f"prm_radius must be > 0 metres, got {radius}")
+            if max_degree is None:
+                max_degree = min(2 * k, MAX_DEGREE)
+            if nodes * max_degree > 4 * MAX_LATTICE_POINTS:
+                raise ValueError(
+                    f"prm_nodes={nodes} with max_degree={max_degree} could need "
+                    f"{nodes * max_degree} directed edges; at most {4 * MAX_LATTICE_POINTS}"
+                )
+            set_(self, "prm_nodes", nodes)
+            set_(self, "prm_k", k)
+            set_(self, "prm_radius", radius)
+            set_(self, "max_degree", max_degree)
+            return
+        if isinstance(graph, str) and not graph.lower().endswith((".graphml", ".json")):
+            raise ValueError(
+                f"graph must be None (the lattice), 'prm', a networkx.Graph or the path of a "
+                f".graphml / .json file, got {graph!r}"
+            )
+        if given_grid_size is not None and self.user_map is None:
+            raise ValueError(
+                "grid_size: a user graph has no lattice; leave grid_size=None (it follows "
+                "the graph's number of nodes)"
+            )
+        user_graph = load_user_graph(graph, max_degree, occupancy)
+        set_(self, "user_graph", user_graph)
+        set_(self, "max_degree", user_graph.num_slots)
+        if self.user_map is None:
+            set_(self, "grid_size", max(2, math.isqrt(user_graph.num_nodes - 1) + 1))
+
+    @property
+    def is_lattice(self) -> bool:
+        """Whether the world graph is the square lattice (``graph=None``)."""
+        return self.graph is None
+
+    @property
+    def num_slots(self) -> int:
+        """K, the move slots of every episode's graph (the env's ``Discrete(K)``)."""
+        return int(self.max_degree)
+
+    @property
+    def position_extent(self) -> float:
+        """The largest offset (metres) along x or y between two nodes of any episode."""
+        if self.user_graph is not None:
+            return float(np.ptp(self.user_graph.positions, axis=0).max())
+        if self.graph is None:
+            return (self.grid_size - 1) * self.resolution
+        if self.map_occupancy is not None:
+            x0, y0, x1, y1 = self.map_occupancy.extent
+            return max(x1 - x0, y1 - y0)
+        return self.grid_size * self.resolution
+
+    @property
+    def frame_cells(self) -> int:
+        """Side of a rendered frame in cells (``render_cell_pixels`` pixels each)."""
+        if self.graph is None:
+            return self.grid_size
+        spacing = self.user_graph.spacing if self.user_graph is not None else self.resolution
+        return int(math.ceil(self.position_extent / spacing)) + 2
+
     def _check_field_of_view(self, grid_size: int) -> None:
         # Before any map exists: the field-of-view matrix has up to one entry per lattice
         # point and stencil offset, so bound both (resolution=1e-9 or sensor_range=1e9 on
@@ -366,6 +518,10 @@ class WorldConfig:
     @property
     def max_free_nodes(self) -> int:
         """Upper bound on the free nodes of any episode's map."""
+        if self.user_graph is not None:
+            return self.user_graph.num_nodes
+        if self.graph is not None:
+            return int(self.prm_nodes)
         if self.user_map is not None:
             return int((~largest_free_component(self.user_map, self.user_blocked)).sum())
         return self.grid_size * self.grid_size
@@ -375,10 +531,10 @@ class WorldConfig:
         free component), or None for generated maps."""
         from sb3_satgraph.world.graph import LatticeGraph
 
-        if self.user_map is None:
+        if self.user_map is None or self.graph is not None:
             return None
         occupied = largest_free_component(self.user_map, self.user_blocked)
-        return LatticeGraph(occupied, self.resolution, self.user_blocked)
+        return LatticeGraph(occupied, self.resolution, self.user_blocked, self.max_degree)
 
 
 #: Names of every world option (the keyword arguments of :class:`WorldConfig`). The env,

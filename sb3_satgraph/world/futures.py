@@ -31,7 +31,7 @@ from scipy import special
 
 from sb3_satgraph.world import model
 from sb3_satgraph.world.config import WorldConfig
-from sb3_satgraph.world.graph import LatticeGraph
+from sb3_satgraph.world.graph import WorldGraph
 
 
 @dataclass
@@ -255,8 +255,8 @@ class FutureSimulator:
     ----------
     config : WorldConfig
         The world's options.
-    graph : LatticeGraph
-        The episode's graph.
+    graph : WorldGraph
+        The episode's graph (any world graph: its move slots and random walk).
     fov_dense : numpy.ndarray
         ``(N, N)`` bool, row k marks the nodes seen from node k (the world's field of view).
 
@@ -266,7 +266,7 @@ class FutureSimulator:
         The field of view as float64 CSR, for viewpoint gains.
     """
 
-    def __init__(self, config: WorldConfig, graph: LatticeGraph, fov_dense: np.ndarray) -> None:
+    def __init__(self, config: WorldConfig, graph: WorldGraph, fov_dense: np.ndarray) -> None:
         self.config = config
         self.graph = graph
         self.fov_dense = fov_dense
@@ -286,10 +286,11 @@ class FutureSimulator:
         batch : FutureBatch
             The futures.
         moves : numpy.ndarray
-            ``(B,)`` directions; a masked move leaves the robot in place.
+            ``(B,)`` move slots; a masked move leaves the robot in place.
         walk_draws : numpy.ndarray or None
-            ``(B, M)`` random-walk draws in ``0..4`` (0 = stay) used if this step is a
-            target tick; the caller draws them so that several first moves can share them.
+            ``(B, M)`` random-walk draws in ``0..d`` (0 = stay, ``i`` = slot ``i - 1``; d =
+            ``graph.walk_degree``, 4 on the lattice) used if this step is a target tick;
+            the caller draws them so that several first moves can share them.
         detect_draws : numpy.ndarray, optional
             ``(B, M)`` uniforms for ``p_detect < 1``.
         """

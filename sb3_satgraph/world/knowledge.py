@@ -13,7 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from sb3_satgraph.world.config import WorldConfig
-from sb3_satgraph.world.graph import LatticeGraph
+from sb3_satgraph.world.graph import WorldGraph
 
 if TYPE_CHECKING:
     from sb3_satgraph.world.world import SearchTrackWorld
@@ -67,8 +67,8 @@ class RobotKnowledge:
         return self._world.config
 
     @property
-    def graph(self) -> LatticeGraph:
-        """The lattice graph of the map (known to the robot in full)."""
+    def graph(self) -> WorldGraph:
+        """The world graph (a lattice, a user graph or a PRM; known to the robot in full)."""
         return self._world.graph
 
     # ------------------------------------------------------------------ robot state
@@ -146,7 +146,7 @@ class RobotKnowledge:
 
     # -------------------------------------------------------------------- queries
     def action_mask(self) -> np.ndarray:
-        """``(4,)`` bool, true for each direction with a free neighbour of this robot."""
+        """``(K,)`` bool, true for each move slot with a neighbour of this robot."""
         return _read_only(self._world.action_mask(self._index))
 
     def viewpoint_gains(self, w_search: float = 1.0, w_track: float = 1.0) -> np.ndarray:

@@ -59,6 +59,9 @@ class TargetMotion:
     rng : numpy.random.Generator, optional
         The stream of the motion's own draws (a child of the targets' stream); needed by
         ``"persistent"`` and ``"evasive"``.
+    walk_degree : int, optional
+        d of the random walk (MODEL.md 12): each tick draws one of ``d + 1`` outcomes,
+        stay or slot ``0 .. d-1``; default K (4 on the lattice).
     """
 
     def __init__(
@@ -69,6 +72,7 @@ class TargetMotion:
         p_keep: float = 0.8,
         evade_range: float = 16.0,
         rng: np.random.Generator | None = None,
+        walk_degree: int | None = None,
     ) -> None:
         if kind not in TARGET_MOTIONS:
             raise ValueError(f"target_motion must be one of {TARGET_MOTIONS}, got {kind!r}")
@@ -81,6 +85,7 @@ class TargetMotion:
         self.p_keep = p_keep
         self.evade_range = evade_range
         self.num_slots = neighbors.shape[1]
+        self.walk_degree = self.num_slots if walk_degree is None else int(walk_degree)
         self._bearings = neighbour_bearings(positions, neighbors) if kind == "persistent" else None
 
     def place(self, num_targets: int) -> np.ndarray | None:
@@ -90,8 +95,9 @@ class TargetMotion:
         return self.rng.random(num_targets) * 2 * np.pi
 
     def _random_walk(self, rng: np.random.Generator, targets: np.ndarray):
-        """MODEL.md 3: stay, or try one slot; a slot without a neighbour is a stay."""
-        draws = rng.integers(self.num_slots + 1, size=len(targets))
+        """MODEL.md 3 and 12: stay, or try one of the first d slots; a slot without a
+        neighbour is a stay."""
+        draws = rng.integers(self.walk_degree + 1, size=len(targets))
         slots = np.maximum(draws - 1, 0)
         nxt = self.neighbors[targets, slots]
         moved = (draws > 0) & (nxt >= 0)

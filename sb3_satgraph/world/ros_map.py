@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_satgraph.world.graph import DIRECTIONS
+from sb3_satgraph.world.graph import DIRECTIONS, OccupancyGrid
 from sb3_satgraph.world.limits import check_grid_size
 
 UNKNOWN_AS = ("occupied", "free")
@@ -39,10 +39,15 @@ class LatticeMap:
     blocked : numpy.ndarray
         ``(G, G, 4)`` bool: the edge from a cell in each :class:`~sb3_satgraph.world.graph.Action`
         direction is cut (set on both of its ends).
+    pixels : OccupancyGrid
+        The blocked pixels (occupied, and unknown ones with ``unknown_as="occupied"``),
+        placed so that lattice point (r, c) lies at (c, r) * resolution metres.
     """
 
     occupied: np.ndarray
     blocked: np.ndarray
+    #: The map's own pixels in the world's frame (for line of sight and PRMs on it).
+    pixels: OccupancyGrid | None = None
 
 
 def is_ros_map(path: Path) -> bool:
@@ -170,7 +175,10 @@ def load_ros_map(path: str | Path, resolution: float, unknown_as: str = "occupie
             f"obstacles: ROS map {path} has no free cell at resolution={resolution:g} m"
         )
     blocked = _cut_edges(occupied, blocked_pixel, pixel, resolution)
-    return LatticeMap(occupied, blocked)
+    # Lattice cell j covers [j, j + 1) * resolution from the map's south-west corner and
+    # its point sits at j * resolution: the corner is at -resolution / 2.
+    half = -0.5 * resolution
+    return LatticeMap(occupied, blocked, OccupancyGrid(blocked_pixel, pixel, (half, half)))
 
 
 def _cut_edges(

@@ -1,4 +1,9 @@
-"""The robot's field of view on the lattice (MODEL.md 3)."""
+"""The robot's field of view on a world graph (MODEL.md 3 and 12).
+
+On the lattice it is built from a stencil of cell offsets (line of sight through the cells
+the segment crosses); on any other graph from a k-d tree of the node positions (line of
+sight: the segment sampled against the graph's occupancy map).
+"""
 
 from __future__ import annotations
 
@@ -7,7 +12,8 @@ import math
 import numpy as np
 import scipy.sparse as sp
 
-from sb3_satgraph.world.graph import LatticeGraph
+from sb3_satgraph.world.graph import LatticeGraph, WorldGraph
+from sb3_satgraph.world.limits import MAX_FOV_ENTRIES
 
 
 def _reach(sensor_range: float, resolution: float, grid_size: int) -> int:
@@ -77,14 +83,24 @@ def _cells_crossed(offset: np.ndarray) -> list[list[tuple[int, int]]]:
 
 
 def field_of_view(
-    graph: LatticeGraph, sensor_range: float, line_of_sight: bool = False
+    graph: WorldGraph, sensor_range: float, line_of_sight: bool = False
 ) -> sp.csr_matrix:
     """Boolean ``(N, N)`` matrix whose row k marks the nodes the robot sees from node k.
 
-    A node is seen when it is free and within ``sensor_range`` metres (Euclidean) of the
-    robot's node; with ``line_of_sight`` it must also not be hidden by an occupied cell on
-    the straight segment between the two lattice points.
+    A node is seen when it is within ``sensor_range`` metres (Euclidean) of the robot's
+    node; with ``line_of_sight`` it must also not be hidden by an occupied cell on the
+    straight segment between the two nodes (the lattice's cells, or the graph's
+    :class:`~sb3_satgraph.world.graph.OccupancyGrid`).
+
+    Raises
+    ------
+    ValueError
+        Naming ``sensor_range`` if a graph's field of view would hold more than
+        :data:`~sb3_satgraph.world.limits.MAX_FOV_ENTRIES` entries; naming
+        ``line_of_sight`` if the graph has no map.
     """
+    if not isinstance(graph, LatticeGraph):
+        return _graph_field_of_view(graph, sensor_range, line_of_sight)
     g = graph.grid_size
     rows: list[np.ndarray] = []
     cols: list[np.ndarray] = []
@@ -105,6 +121,34 @@ def field_of_view(
     r = np.concatenate(rows)
     c = np.concatenate(cols)
     n = graph.num_nodes
+    fov = sp.csr_matrix((np.ones(len(r), dtype=bool), (r, c)), shape=(n, n))
+    fov.sort_indices()
+    return fov
+
+
+def _graph_field_of_view(
+    graph: WorldGraph, sensor_range: float, line_of_sight: bool
+) -> sp.csr_matrix:
+    from scipy.spatial import cKDTree
+
+    n = graph.num_nodes
+    tree = cKDTree(graph.positions)
+    radius = sensor_range + 1e-9  # the lattice stencil's tolerance
+    entries = int(tree.count_neighbors(tree, radius))  # ordered pairs, each node with itself
+    if entries > MAX_FOV_ENTRIES:
+        raise ValueError(
+            f"sensor_range={sensor_range:g} m gives {entries:.3g} field-of-view entries on "
+            f"this graph of {n} nodes; at most {MAX_FOV_ENTRIES:.3g}: use a smaller sensor_range"
+        )
+    pairs = tree.query_pairs(radius, output_type="ndarray")
+    if line_of_sight and len(pairs):
+        if graph.occupancy is None:
+            raise ValueError("line_of_sight: this graph has no map to block the view")
+        points = graph.positions
+        pairs = pairs[graph.occupancy.segments_free(points[pairs[:, 0]], points[pairs[:, 1]])]
+    own = np.arange(n)
+    r = np.concatenate([pairs[:, 0], pairs[:, 1], own])
+    c = np.concatenate([pairs[:, 1], pairs[:, 0], own])
     fov = sp.csr_matrix((np.ones(len(r), dtype=bool), (r, c)), shape=(n, n))
     fov.sort_indices()
     return fov

@@ -15,10 +15,11 @@ import numpy as np
 
 from sb3_satgraph.world import model
 from sb3_satgraph.world.config import WorldConfig
-from sb3_satgraph.world.graph import Action, LatticeGraph
+from sb3_satgraph.world.graph import Action, LatticeGraph, OccupancyGrid, WorldGraph
 from sb3_satgraph.world.maps import cluttered_map, empty_map
 from sb3_satgraph.world.motion import TargetMotion
 from sb3_satgraph.world.sensing import field_of_view
+from sb3_satgraph.world.sources import prm_graph
 
 #: Independent random streams of one episode, each spawned from the episode seed. The
 #: targets have their own stream (MODEL.md 3, common random numbers): whatever the robot
@@ -42,7 +43,7 @@ class StepResult:
 
 
 class SearchTrackWorld:
-    """Robots searching for and tracking random-walking targets on a lattice graph.
+    """Robots searching for and tracking random-walking targets on a world graph.
 
     One robot by default (the thesis); ``config.num_robots`` robots form a team that moves
     at once, senses with the union of its fields of view and shares the maps (MODEL.md 11).
@@ -54,8 +55,9 @@ class SearchTrackWorld:
 
     Attributes
     ----------
-    graph : LatticeGraph
-        This episode's graph (rebuilt on every reset for generated maps).
+    graph : WorldGraph
+        This episode's graph (MODEL.md 12): a :class:`LatticeGraph` by default, a user
+        graph, or a PRM (rebuilt on every reset for generated maps and PRMs).
     robots : numpy.ndarray
         ``(R,)`` int64 node of each robot, in robot order.
     robot : int
@@ -80,14 +82,17 @@ class SearchTrackWorld:
 
     def __init__(self, config: WorldConfig) -> None:
         self.config = config
-        self._user_graph: LatticeGraph | None = None
+        self._user_graph: WorldGraph | None = None
         self._user_fov = None
-        if config.user_map is not None:
+        if config.user_graph is not None:
+            self._user_graph = config.user_graph
+        elif config.user_map is not None and config.is_lattice:
             self._user_graph = config.user_lattice()
+        if self._user_graph is not None:
             self._user_fov = field_of_view(
                 self._user_graph, config.sensor_range, config.line_of_sight
             )
-        self.graph: LatticeGraph | None = None
+        self.graph: WorldGraph | None = None
 
     # ----------------------------------------------------------------------------- reset
     def reset(self, seed: int | np.random.SeedSequence) -> None:
@@ -105,11 +110,28 @@ class SearchTrackWorld:
         if self._user_graph is not None:
             self.graph, self._fov = self._user_graph, self._user_fov
         else:
-            if cfg.obstacles == "empty":
-                occupied = empty_map(cfg.grid_size)
+            occupancy = cfg.map_occupancy
+            if occupancy is None:
+                if cfg.obstacles == "empty":
+                    occupied = empty_map(cfg.grid_size)
+                else:
+                    occupied = cluttered_map(cfg.grid_size, cfg.obstacle_density, rngs["map"])
+            if cfg.is_lattice:
+                k = None if cfg.num_slots == len(Action) else cfg.num_slots
+                self.graph = LatticeGraph(occupied, cfg.resolution, max_degree=k)
             else:
-                occupied = cluttered_map(cfg.grid_size, cfg.obstacle_density, rngs["map"])
-            self.graph = LatticeGraph(occupied, cfg.resolution)
+                if occupancy is None:
+                    half = -0.5 * cfg.resolution
+                    occupancy = OccupancyGrid(occupied, cfg.resolution, (half, half))
+                self.graph = prm_graph(
+                    occupancy,
+                    cfg.prm_nodes,
+                    cfg.prm_k,
+                    cfg.prm_radius,
+                    cfg.num_slots,
+                    rngs["map"],
+                    spacing=cfg.resolution,
+                )
             self._fov = field_of_view(self.graph, cfg.sensor_range, cfg.line_of_sight)
         n = self.graph.num_nodes
         if n < cfg.num_robots:
@@ -148,6 +170,7 @@ class SearchTrackWorld:
             cfg.p_keep,
             cfg.evade_range,
             motion_rng,
+            self.graph.walk_degree,
         )
         #: Persistent targets' headings (radians clockwise from north), else None.
         self.target_headings = self._motion.place(m)
@@ -200,7 +223,8 @@ class SearchTrackWorld:
         Parameters
         ----------
         action : int or sequence of int
-            An :class:`~sb3_satgraph.world.graph.Action` (one robot), or one per robot in
+            A move slot in ``0 .. K-1`` (on the lattice an
+            :class:`~sb3_satgraph.world.graph.Action`) for one robot, or one per robot in
             robot order (any R). A masked move leaves that robot in place.
         """
         cfg = self.config
@@ -318,8 +342,9 @@ class SearchTrackWorld:
         return self._fov_dense
 
     def action_mask(self, robot: int = 0) -> np.ndarray:
-        """``(4,)`` bool, true for each direction with a free neighbour of robot ``robot``
-        (an index in robot order; the first robot by default)."""
+        """``(K,)`` bool, true for each move slot with a neighbour of robot ``robot`` (an
+        index in robot order; the first robot by default). On the lattice: the directions
+        with a free neighbour."""
         return self.graph.neighbors[self.robots[robot]] >= 0
 
     def viewpoint_gains(self, w_search: float = 1.0, w_track: float = 1.0) -> np.ndarray:
