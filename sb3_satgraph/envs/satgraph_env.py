@@ -140,14 +140,15 @@ def world_info(world: SearchTrackWorld, invalid_action: bool, robot: int = 0) ->
     ``targets`` is padded to the config's largest target count: a vector env stacks every
     info value into one array, so its shape must not change with the episode's count. On
     the lattice ``robot`` and ``targets`` are int64 ``(row, col)`` cells (padding -1); on
-    any other graph float64 ``(x, y)`` node positions in metres (padding NaN), and
-    ``robot_node`` / ``target_nodes`` hold the node indices (padding -1).
+    any other graph float64 ``(x, y)`` node positions in metres (padding 0, not NaN, so
+    that equal infos compare equal), and ``robot_node`` / ``target_nodes`` hold the node
+    indices (padding -1: where the padding rows are).
     """
     config = world.config
     if config.is_lattice:
         targets = np.full((config.max_targets, 2), -1, dtype=np.int64)
     else:
-        targets = np.full((config.max_targets, 2), np.nan)
+        targets = np.zeros((config.max_targets, 2))
     targets[: world.num_targets] = node_coordinates(world, world.targets)
     extra = {}
     if not config.is_lattice:
@@ -209,7 +210,7 @@ class SATGraphEnv(gym.Env):
     ``num_targets``, ``step`` (int), ``invalid_action`` (bool), ``robot`` (``(2,)``) and
     ``targets`` (``(max_targets, 2)``, rows ``num_targets ..`` padded). On the lattice they
     are int64 ``(row, col)`` cells, padded with -1; on any other graph float64 ``(x, y)``
-    node positions in metres, padded with NaN, plus ``robot_node`` (int) and
+    node positions in metres, padded with 0, plus ``robot_node`` (int) and
     ``target_nodes`` (``(max_targets,)`` int64, padded with -1). Every value has the same
     type and shape in every episode of an env, so Gymnasium's vector envs
     (``gym.make_vec``) can stack them.

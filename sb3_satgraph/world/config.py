@@ -228,13 +228,15 @@ class WorldConfig:
     prm_k: int | None = None
     prm_radius: float | None = None
     user_map: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    # Derived in __post_init__, not options (and not dataclass fields, so that the
+    # fields other than user_map are exactly WORLD_OPTIONS); excluded from ==.
     #: ``(G, G, 4)`` edges a ROS map's walls cut between free cells (else None).
-    user_blocked: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    user_blocked = None
     #: The user graph (a :class:`~sb3_satgraph.world.graph.WorldGraph`), loaded once.
-    user_graph: Any = field(default=None, init=False, repr=False, compare=False)
+    user_graph = None
     #: A user or ROS map as an :class:`~sb3_satgraph.world.graph.OccupancyGrid` in the
     #: world's frame (PRMs and a user graph's line of sight), else None.
-    map_occupancy: Any = field(default=None, init=False, repr=False, compare=False)
+    map_occupancy = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
