@@ -388,3 +388,53 @@ def test_the_lattice_keeps_four_direction_slots_and_may_pad_them():
         obs6, r6, *_ = padded.step(action)
         assert r == r6
         np.testing.assert_array_equal(obs6["x"], obs["x"])
+
+
+# ------------------------------------------------------------------ more of one code path
+def test_rollout_plays_valid_moves_on_a_prm():
+    from sb3_satgraph.baselines import RolloutAgent
+
+    env = SATGraphEnv(max_steps=12, **PRM)
+    agent = RolloutAgent(samples=2, horizon=5)
+    obs, info = env.reset(seed=1)
+    agent.reset(env, seed=1)
+    for _ in range(12):
+        action = agent.act(obs, info)
+        assert obs["action_mask"][action] == 1.0
+        obs, _, _, _, info = env.step(action)
+        assert not info["invalid_action"]
+
+
+def test_prm_on_the_shipped_ros_map_with_line_of_sight():
+    from sb3_satgraph.world.ros_map import BUILDING_MAP
+
+    options = dict(graph="prm", obstacles=str(BUILDING_MAP), resolution=1.5, sensor_range=4.0)
+    seen = SearchTrackWorld(WorldConfig(line_of_sight=True, **options))
+    blind = SearchTrackWorld(WorldConfig(**options))
+    seen.reset(2)
+    blind.reset(2)
+    # The PRM lies on the map's own pixels, and walls hide some of what is in range.
+    assert seen.graph.occupancy.cell < 1.5
+    assert not seen.graph.occupancy.is_occupied(seen.graph.positions).any()
+    assert seen.fov_matrix.nnz < blind.fov_matrix.nnz
+    env = SATGraphEnv(render_mode="rgb_array", line_of_sight=True, max_steps=20, **options)
+    agent = GreedyAgent()
+    obs, info = env.reset(seed=0)
+    agent.reset(env, seed=0)
+    for _ in range(20):
+        obs, _, _, _, info = env.step(agent.act(obs, info))
+        assert not info["invalid_action"]
+    assert env.render().shape[2] == 3
+
+
+def test_team_envs_on_a_prm_render_and_act_jointly():
+    env = gym.make("SATGraph-Team-v0", render_mode="rgb_array", **PRM).unwrapped
+    assert env.action_space.nvec.tolist() == [12, 12]
+    obs, info = env.reset(seed=0)
+    assert obs["neighbors"].shape == (2, 12) and env.action_masks().shape == (2, 12)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        moves = [random_valid_action(mask, rng) for mask in env.action_masks()]
+        obs, _, _, _, info = env.step(moves)
+        assert not info["invalid_actions"].any()
+    assert info["robots"].dtype == np.float64 and env.render().ndim == 3
