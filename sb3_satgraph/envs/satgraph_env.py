@@ -178,11 +178,13 @@ class SATGraphEnv(gym.Env):
     ----------
     max_nodes : int or None
         Rows of the padded node features; default ``grid_size**2 + 1`` (exact for a user
-        map: its free nodes + 1), at most 100001. Pass one value, e.g. 442, to give
-        11x11, 15x15 and 21x21 maps the same observation space.
+        map: its free nodes + 1; a user graph: its nodes + 1; a PRM: ``prm_nodes + 1``),
+        at most 100001. Pass one value, e.g. 442, to give 11x11, 15x15 and 21x21 maps the
+        same observation space.
     max_edges : int or None
         Columns of the padded edge index; default the edges of an obstacle-free lattice
-        (exact for a user map), at most 400000.
+        (exact for a user map or a user graph; a PRM: ``prm_nodes * min(K, 2 prm_k)``),
+        at most 400000.
     render_mode : str or None
         ``"rgb_array"`` or ``"human"`` (a matplotlib window).
     render_cell_pixels : int
