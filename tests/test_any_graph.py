@@ -438,3 +438,15 @@ def test_team_envs_on_a_prm_render_and_act_jointly():
         obs, _, _, _, info = env.step(moves)
         assert not info["invalid_actions"].any()
     assert info["robots"].dtype == np.float64 and env.render().ndim == 3
+
+
+def test_a_wide_graph_renders_within_the_frame_bound():
+    graph = nx.Graph()
+    graph.add_node("a", x=0.0, y=0.0)
+    graph.add_node("b", x=1.0, y=0.0)
+    graph.add_node("c", x=2000.0, y=0.0)
+    graph.add_edges_from([("a", "b"), ("b", "c")])
+    env = SATGraphEnv(graph=graph, render_mode="rgb_array", render_cell_pixels=24)
+    env.reset(seed=0)
+    frame = env.render()
+    assert max(frame.shape[:2]) <= 8192

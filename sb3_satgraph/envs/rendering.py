@@ -39,7 +39,8 @@ _TARGET_UNKNOWN = np.array([230, 0, 230], dtype=np.uint8)
 _TRAIL = np.array([60, 60, 60], dtype=np.uint8)
 _BACKGROUND = np.array([236, 236, 236], dtype=np.uint8)
 _EDGE = np.array([150, 150, 156], dtype=np.uint8)
-#: Largest side of a frame of a graph in pixels (the env checks the same bound).
+#: Largest side of a frame of a graph in pixels: a graph that would be drawn wider is
+#: drawn at a smaller scale (on the lattice the env refuses such a render_cell_pixels).
 _MAX_SIDE = 8192
 
 

@@ -99,8 +99,9 @@ def resolve_env_options(
     cell_pixels = _integer("render_cell_pixels", render_cell_pixels)
     if cell_pixels < 4:
         raise ValueError(f"render_cell_pixels must be >= 4, got {cell_pixels}")
-    g = config.frame_cells
-    if cell_pixels * g > MAX_FRAME_PIXELS:
+    g = config.grid_size
+    # Off the lattice the renderer shrinks a frame that would be wider to fit instead.
+    if config.is_lattice and cell_pixels * g > MAX_FRAME_PIXELS:
         raise ValueError(
             f"render_cell_pixels={cell_pixels} on a {g}x{g} map gives frames wider "
             f"than {MAX_FRAME_PIXELS} pixels"

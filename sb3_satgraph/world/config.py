@@ -470,14 +470,6 @@ class WorldConfig:
             return max(x1 - x0, y1 - y0)
         return self.grid_size * self.resolution
 
-    @property
-    def frame_cells(self) -> int:
-        """Side of a rendered frame in cells (``render_cell_pixels`` pixels each)."""
-        if self.graph is None:
-            return self.grid_size
-        spacing = self.user_graph.spacing if self.user_graph is not None else self.resolution
-        return int(math.ceil(self.position_extent / spacing)) + 2
-
     def _check_field_of_view(self, grid_size: int) -> None:
         # Before any map exists: the field-of-view matrix has up to one entry per lattice
         # point and stencil offset, so bound both (resolution=1e-9 or sensor_range=1e9 on

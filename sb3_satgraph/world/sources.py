@@ -43,7 +43,10 @@ def _read_file(path: Path):
         if not isinstance(data, dict) or "nodes" not in data:
             raise ValueError("not a node-link mapping with 'nodes'")
         links = "links" if "links" in data else "edges"
-        return nx.node_link_graph(data, edges=links)
+        try:
+            return nx.node_link_graph(data, edges=links)
+        except TypeError:  # networkx < 3.4 names the keyword `link`
+            return nx.node_link_graph(data, link=links)
     except Exception as error:  # networkx and the parsers raise many kinds
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
         raise ValueError(f"graph: cannot read {path} as a graph ({reason})") from None
