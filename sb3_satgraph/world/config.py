@@ -179,7 +179,10 @@ class WorldConfig:
         or the path of a ``.graphml`` / node-link ``.json`` file of one
         (:func:`~sb3_satgraph.world.sources.load_user_graph`): the same graph every
         episode; a user map given as ``obstacles`` (array, file, ROS yaml) is its map for
-        ``line_of_sight``, a generated one (``"cluttered"``, ``"empty"``) is ignored, and
+        ``line_of_sight``, in the lattice's frame (lattice point (r, c) at (c, r) x
+        ``resolution``, so the map's south-west corner is at -``resolution`` / 2 on both
+        axes, whatever a ROS map's ``origin``); a generated one (``"cluttered"``,
+        ``"empty"``) is ignored, and
         ``grid_size`` must be left ``None`` (it becomes the side of the smallest square
         lattice with as many points, which sets the default ``max_steps``).
     max_degree : int or None
