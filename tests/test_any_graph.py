@@ -205,8 +205,10 @@ def test_line_of_sight_on_a_prm_is_blocked_by_the_map():
 
 
 # ------------------------------------------------------------------ PRM and determinism
-def test_prm_edges_are_collision_free_and_within_radius():
-    config = WorldConfig(**PRM, prm_radius=15.0)
+@pytest.mark.parametrize("max_degree", [None, 3])
+def test_prm_edges_are_collision_free_and_within_radius(max_degree):
+    config = WorldConfig(**PRM, prm_radius=15.0, max_degree=max_degree)
+    assert config.num_slots == (12 if max_degree is None else 3)
     world = SearchTrackWorld(config)
     world.reset(7)
     graph = world.graph

@@ -148,9 +148,10 @@ def prm_graph(
 ) -> WorldGraph:
     """A probabilistic roadmap on ``occupancy`` (MODEL.md 12), drawn from ``rng``.
 
-    ``num_nodes`` points uniform in the free space; each is joined to its ``k`` nearest
-    others within ``radius`` metres whose straight segment crosses no occupied cell (the
-    edges are undirected: a node may end up with more than ``k``); where a node has more
+    ``num_nodes`` points uniform in the free space; each is joined to those of its ``k``
+    nearest others within ``radius`` metres whose straight segment crosses no occupied
+    cell (a blocked one is not replaced by the next nearest; edges are undirected, so a
+    node may end up with more than ``k``); where a node has more
     than ``max_degree`` edges, the longest edges at such nodes are dropped first; the
     largest connected component is kept (its nodes in drawing order). ``spacing``: the
     metres of one cell when drawn (the env's ``resolution``).
@@ -167,21 +168,22 @@ def prm_graph(
     points = occupancy.sample_free(num_nodes, rng)
     tree = cKDTree(points)
     count = min(k + 1, num_nodes)
-    distance, nearest = tree.query(points, k=count, distance_upper_bound=radius)
-    distance, nearest = distance.reshape(num_nodes, -1), nearest.reshape(num_nodes, -1)
+    # Missing neighbours (none within the radius) come back as index num_nodes.
+    _, nearest = tree.query(points, k=count, distance_upper_bound=radius)
+    nearest = nearest.reshape(num_nodes, -1)
     src = np.repeat(np.arange(num_nodes), nearest.shape[1])
-    dst, length = nearest.ravel(), distance.ravel()
+    dst = nearest.ravel()
     ok = (dst < num_nodes) & (dst != src)
     src, dst = src[ok], dst[ok]
     pairs = np.unique(np.stack([np.minimum(src, dst), np.maximum(src, dst)], axis=1), axis=0)
     if len(pairs):
         pairs = pairs[occupancy.segments_free(points[pairs[:, 0]], points[pairs[:, 1]])]
     # The degree cap: the longest edges first, dropped while an end has too many.
-    length = np.hypot(*(points[pairs[:, 1]] - points[pairs[:, 0]]).T) if len(pairs) else []
     degree = np.bincount(pairs.ravel(), minlength=num_nodes)
     if len(pairs) and degree.max() > max_degree:
+        length = np.hypot(*(points[pairs[:, 1]] - points[pairs[:, 0]]).T)
         keep = np.ones(len(pairs), dtype=bool)
-        for e in np.argsort(-np.asarray(length), kind="stable"):
+        for e in np.argsort(-length, kind="stable"):
             a, b = pairs[e]
             if degree[a] > max_degree or degree[b] > max_degree:
                 keep[e] = False
