@@ -182,9 +182,9 @@ class WorldConfig:
         ``line_of_sight``, in the lattice's frame (lattice point (r, c) at (c, r) x
         ``resolution``, so the map's south-west corner is at -``resolution`` / 2 on both
         axes, whatever a ROS map's ``origin``); a generated one (``"cluttered"``,
-        ``"empty"``) is ignored, and
-        ``grid_size`` must be left ``None`` (it becomes the side of the smallest square
-        lattice with as many points, which sets the default ``max_steps``).
+        ``"empty"``) is ignored, and ``grid_size`` must be left ``None`` (it becomes the
+        side of the smallest square lattice with as many points, which sets the default
+        ``max_steps``).
     max_degree : int or None
         K, the move slots (the action space ``Discrete(K)``), in [1, 16]. ``None``: 4 on
         the lattice, the graph's largest degree on a user graph, ``min(2 prm_k, 16)`` on a
