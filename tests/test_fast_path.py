@@ -163,7 +163,7 @@ def test_gradients_match_the_reference(gnn, num_layers, heads, hidden_dim):
 
 @pytest.mark.skipif(not native.available(), reason="the native kernels are not built")
 @pytest.mark.parametrize("num_layers", [2, 3, 4, 5])
-@pytest.mark.parametrize("hidden_dim", [16, 48, 128])
+@pytest.mark.parametrize("hidden_dim", [8, 24, 48, 128])
 def test_native_and_torch_kernels_train_the_same_function(num_layers, hidden_dim):
     th.manual_seed(num_layers * hidden_dim)
     obs = _observations({"task": "sat"}, 11, "cluttered", n=6)
@@ -183,7 +183,7 @@ def test_kernels_native_refuses_what_it_cannot_run():
     if native.available():
         SATGraphNetwork("hetero", hidden_dim=32, kernels="native")  # accepted
     with pytest.raises(ValueError, match="kernels='native'"):
-        SATGraphNetwork("hetero", hidden_dim=24 if native.available() else 64, kernels="native")
+        SATGraphNetwork("hetero", hidden_dim=20 if native.available() else 64, kernels="native")
     with pytest.raises(ValueError, match="kernels='native'.*heads"):
         SATGraphNetwork("hetero", hidden_dim=32, heads=2, kernels="native")
     with pytest.raises(ValueError, match="kernels must be one of"):

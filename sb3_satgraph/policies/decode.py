@@ -125,10 +125,11 @@ def decode_observation(obs: dict[str, th.Tensor], cache: GraphCache | None = Non
         node each one is) and ``abstract`` (``x``, one per sample); edge types
         ``place -adjacent-> place`` (with ``adjacency``, its normalised GCN operator
         ``D^-1/2 (A + I) D^-1/2`` as a CSR tensor), ``neighbor -seen_by-> abstract`` and
-        ``place -part_of-> abstract``. Graph-level tensors: ``neighbor_index`` ``(B, 4)``,
+        ``place -part_of-> abstract``. Graph-level tensors: ``neighbor_index`` ``(B, K)``,
         the place index of the robot's neighbour in each direction (0 where there is
-        none), ``neighbor_mask`` ``(B, 4)`` bool (there is a neighbour in that direction)
-        and ``action_mask`` ``(B, 4)`` bool.
+        none), ``neighbor_mask`` ``(B, K)`` bool (there is a neighbour in that move slot)
+        and ``action_mask`` ``(B, K)`` bool, ``K`` the observation's move slots (4 on the
+        lattice).
 
     Raises
     ------
@@ -151,7 +152,7 @@ def decode_observation(obs: dict[str, th.Tensor], cache: GraphCache | None = Non
     neighbors = _as_index(obs["neighbors"])
     has_neighbor = neighbors >= 0
     neighbor_slots = (neighbors.clamp(min=0) + parts["offsets"].view(-1, 1)).view(-1)
-    neighbor_index = place_of_slot.index_select(0, neighbor_slots).view(batch_size, 4)
+    neighbor_index = place_of_slot.index_select(0, neighbor_slots).view(neighbors.shape)
     return _assemble(
         place_x=x.reshape(-1, num_features).index_select(0, place_slots),
         abstract_x=x[abstract_mask],
@@ -184,7 +185,7 @@ def _assemble(
     device = place_x.device
     if place_to_abstract is None:
         place_to_abstract = th.stack([th.arange(num_places, device=device), place_batch])
-    sample_of_neighbor = th.arange(batch_size, device=device).view(-1, 1).expand(-1, 4)
+    sample_of_neighbor = th.arange(batch_size, device=device).view(-1, 1).expand_as(has_neighbor)
     data = HeteroData()
     data[PLACE].x = place_x
     data[PLACE].batch = place_batch
@@ -330,7 +331,9 @@ class DecodedRollout:
         # A neighbour's place in its graph's numbering (the graph-half's place_of_slot).
         neighbor_slots = neighbors.clamp(min=0) + (self.graph_of * max_nodes).view(-1, 1)
         place_of_slot = graph["place_of_slot"]
-        self.neighbors = place_of_slot.index_select(0, neighbor_slots.view(-1)).view(-1, 4)
+        self.neighbors = place_of_slot.index_select(0, neighbor_slots.view(-1)).view(
+            neighbors.shape
+        )
         self.action_mask = obs["action_mask"] > 0.5
 
     def terms(self, key: Hashable, compute: Callable[[HeteroData], TermDicts]) -> TermDicts:
@@ -382,7 +385,9 @@ class DecodedRollout:
             )
         batch_size = len(indices)
         counts = self.counts.index_select(0, indices)
-        if not edges and native.available() and self.values.dtype == th.float32:
+        # The native assembly is written for the lattice's 4 move slots.
+        native_layout = self.values.dtype == th.float32 and self.neighbors.shape[1] == 4
+        if not edges and native.available() and native_layout:
             return self._native_batch(indices, counts, terms)
         places = _ranges(self.place_ptr.index_select(0, indices), counts)  # rows of place_x
         graphs = self.graph_of.index_select(0, indices)

@@ -206,12 +206,7 @@ def _global_attention(
 def _native_reason(h: th.Tensor, gat: GATv2Conv, adjacency: th.Tensor) -> str | None:
     """Why the native kernels cannot run the last layers on these arguments (None: they
     can)."""
-    if gat.heads != 1:
-        return f"the native kernels fuse one attention head, this network has heads={gat.heads}"
-    reason_of = getattr(native, "unusable_reason", None)  # TODO(lead): drop the shim
-    if reason_of is None:
-        return None if native.usable(h, gat.lin_l.weight, adjacency) else "unusable"
-    return reason_of(h, gat.lin_l.weight, adjacency)
+    return native.unusable_reason(h, gat.lin_l.weight, adjacency, gat.heads)
 
 
 def _require_native(gat: GATv2Conv, hidden_dim: int) -> None:
