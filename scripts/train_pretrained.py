@@ -44,6 +44,10 @@ ENV_OF_TASK = {
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--task", choices=sorted(ENV_OF_TASK), required=True)
+    parser.add_argument(
+        "--env-id",
+        help="train on this registered env instead of the task's (e.g. SATGraph-SAT-PRM-v0)",
+    )
     parser.add_argument("--gnn", choices=["hetero", "gcn", "static_attention"], default="hetero")
     parser.add_argument("--steps", type=int, required=True)
     parser.add_argument("--seed", type=int, default=1)
@@ -75,7 +79,7 @@ def main() -> None:
     )
     args = parser.parse_args()
 
-    env_id = ENV_OF_TASK[args.task]
+    env_id = args.env_id or ENV_OF_TASK[args.task]
     name = f"{args.gnn}-{args.task}" + (f"-{args.variant}" if args.variant else "")
     shipped = ROOT / "sb3_satgraph" / "models" / f"{name}.json"
     shipped_meta = read_metadata(shipped) if shipped.exists() else {}

@@ -105,6 +105,30 @@ SATGraph-SAT-v0:
     reward_scale: 0.1
     observation_channels: ['belief_mass', 'view_gain', 'reach_gain']
 
+# PRM graphs of the same maps (MODEL.md 12): 12 move slots, the neighbours by bearing.
+SATGraph-SAT-PRM-v0:
+  policy: 'SATGraphPolicy'
+  policy_kwargs: "dict(gnn='hetero', hidden_dim=64, abstract_input='pooled', observation_channels=('belief_mass', 'view_gain', 'reach_gain'))"
+  n_envs: 8
+  n_timesteps: !!float 2e5
+  n_steps: 500
+  batch_size: 256
+  n_epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: !!float 1e-4
+  vf_coef: 0.5
+  clip_range: 0.1
+  ent_coef: 0.0
+  target_kl: 0.01
+  monitor_kwargs: "dict(info_keywords=('search_entropy', 'track_entropy', 'n_discovered', 'num_targets'))"
+  callback: sb3_satgraph.training.callbacks.EpisodeInfoCallback
+  # Decodes each rollout's graphs once, not once per epoch and minibatch (same updates).
+  rollout_buffer_class: sb3_satgraph.training.buffers.GraphRolloutBuffer
+  env_kwargs:
+    reward_scale: 0.1
+    observation_channels: ['belief_mass', 'view_gain', 'reach_gain']
+
 SATGraph-Team-v0:
   # Fine-tuning of a team model warm-started from a single-robot model
   # (sb3_satgraph.training.team.team_model_from_single; scripts/train_team_model.py):

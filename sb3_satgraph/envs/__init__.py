@@ -18,6 +18,8 @@ ENV_IDS = {
     "SATGraph-Search-v0": {"task": "search", "num_targets": 0, "search_init": "mixed"},
     "SATGraph-Track-v0": {"task": "track", "num_targets": (1, 6), "max_steps": 250},
     "SATGraph-SAT-v0": {"task": "sat", "num_targets": (1, 6), "max_steps": 800},
+    # MODEL.md 12: the SAT set-up on a probabilistic roadmap of each episode's map.
+    "SATGraph-SAT-PRM-v0": {"task": "sat", "num_targets": (1, 6), "max_steps": 800, "graph": "prm"},
 }
 #: Team set-ups (MODEL.md 11): the whole team as one env (:class:`TeamJointEnv`), which
 #: :class:`~sb3_satgraph.envs.vec_env.TeamVecEnv` splits into one SB3 slot per robot.
