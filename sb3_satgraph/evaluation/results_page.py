@@ -60,6 +60,11 @@ THESIS = {
     '("does not reflect the ground truth in realistic conditions"). Here the true targets '
     "move persistently or flee the robot while every agent's beliefs still assume the "
     "random walk (MODEL.md 13): who degrades least under the mismatch.",
+    "heldout-sat-prm": "Not a thesis experiment: its section 6.2 proposes other probabilistic "
+    "roadmap methods than the lattice. The PRM model against the planners on held-out PRM "
+    "graphs, and the lattice model acting on them zero-shot (MODEL.md 12).",
+    "prm-21": "Not a thesis experiment: sat-21 (Figs. 5.17, 5.18) on PRM graphs of the maps, "
+    "with models trained on 15x15 maps (MODEL.md 12).",
     "ros-building": "Not a thesis experiment: its section 6.2 names lattices as a limit. A "
     "robot's own map (a ROS map_server map of a building floor, shipped with the package) "
     "laid out as a lattice whose edges the walls cut (MODEL.md 12); the policy never saw it.",

@@ -16,6 +16,8 @@ from sb3_satgraph.world.ros_map import BUILDING_MAP
 
 BASELINE_AGENTS = ("random", "lawnmower", "greedy", "nbv1", "nbv3")
 OBSTACLES = ("empty", "cluttered")
+#: The planners that plan on any graph (lawnmower needs the lattice's lanes, MODEL.md 12).
+GRAPH_AGENTS = ("random", "greedy", "nbv1", "nbv3")
 #: Team sizes of ``team-21`` (MODEL.md 11).
 TEAM_SIZES = (1, 2, 4)
 #: Learned team policies (``team_column=True``) that ``team-21`` evaluates: the shipped
@@ -201,6 +203,30 @@ SCENARIOS: dict[str, Scenario] = {
             paired_sweep=("target_motion",),
             plots=("discovered", "thresholds"),
             agents=(*BASELINE_AGENTS, "hetero:sat"),
+        ),
+        Scenario(
+            name="heldout-sat-prm",
+            description=(
+                "The SATGraph-SAT-PRM-v0 training set-up on held-out seeds: probabilistic "
+                "roadmaps of 15x15 cluttered maps, 1 to 6 targets (MODEL.md 12)"
+            ),
+            env=dict(task="sat", graph="prm", num_targets=(1, 6), max_steps=800),
+            plots=("discovered", "thresholds"),
+            # The PRM model, then the lattice model zero-shot (12 move slots, not 4).
+            agents=(*GRAPH_AGENTS, "hetero:sat-prm", "hetero:sat"),
+            episodes=100,
+        ),
+        Scenario(
+            name="prm-21",
+            description=(
+                "Search and track on probabilistic roadmaps of 21x21 cluttered maps, 20 "
+                "targets (MODEL.md 12; sat-21 on a PRM)"
+            ),
+            env=dict(task="sat", graph="prm", grid_size=21, num_targets=20),
+            plots=("discovered", "thresholds"),
+            agents=(*GRAPH_AGENTS, "hetero:sat-prm", "hetero:sat"),
+            # 2000 steps of NBV m_p=3 with 20 targets: 20 episodes, as team-21.
+            episodes=20,
         ),
         Scenario(
             name="ros-building",
