@@ -89,6 +89,64 @@ plt.imshow(env.render()); plt.axis("off");"""),
     nbf.v4.new_code_cell('result = run_experiment("team-21")\nshow(result)'),
 ]
 
+ANY_GRAPH = [
+    nbf.v4.new_markdown_cell(
+        "# Any map, any graph, other target motion (MODEL.md 12 and 13)\n\n"
+        "The thesis works on square lattices with random-walk targets. Here: a ROS "
+        "`map_server` map of a building, a probabilistic roadmap (PRM) of a cluttered map "
+        "and a waypoint graph from networkx, with the shipped lattice policy acting on "
+        "each (it scores whatever neighbours it is given), then targets that flee."
+    ),
+    nbf.v4.new_code_cell("""\
+import os
+import matplotlib.pyplot as plt
+import networkx as nx
+import numpy as np
+import sb3_satgraph
+from sb3_satgraph.world.ros_map import BUILDING_MAP
+
+QUICK = os.environ.get("SATGRAPH_QUICK", "") not in ("", "0")
+model = sb3_satgraph.load_pretrained("sat")
+
+waypoints = nx.random_geometric_graph(120, 0.16, seed=3)
+for _, data in waypoints.nodes(data=True):
+    data["pos"] = tuple(80.0 * np.asarray(data["pos"]))  # metres
+
+graphs = {
+    "ROS map of a building": dict(obstacles=str(BUILDING_MAP), resolution=1.5,
+                                  sensor_range=2.2, position_scale=21.0),
+    "PRM of a cluttered map": dict(graph="prm"),
+    "networkx waypoint graph": dict(graph=waypoints),
+}
+
+def play(options, steps):
+    env = sb3_satgraph.make_pretrained_env("sat", render_mode="rgb_array", **options)
+    obs, info = env.reset(seed=0)
+    for _ in range(steps):
+        obs, reward, terminated, truncated, info = env.step(model.policy.predict_graph(obs))
+        if terminated or truncated:
+            break
+    return env, info
+
+fig, axes = plt.subplots(1, 3, figsize=(15, 5))
+for ax, (title, options) in zip(axes, graphs.items()):
+    env, info = play(options, 20 if QUICK else 150)
+    ax.imshow(env.render()); ax.axis("off")
+    ax.set_title(f"{title}: {env.action_space.n} move slots, "
+                 f"{info['n_discovered']} of {info['num_targets']} found")"""),
+    nbf.v4.new_markdown_cell(
+        "## The paired verdicts\n\n"
+        "`heldout-sat-prm`: the PRM model (trained on PRMs, 12 move slots) and the lattice "
+        "model zero-shot against the planners that plan on any graph; `ros-building`: the "
+        "building map; `motion-15`: each agent's loss when the targets move otherwise than "
+        "its beliefs assume."
+    ),
+    nbf.v4.new_code_cell(SETUP),
+    nbf.v4.new_code_cell('result = run_experiment("heldout-sat-prm")\nshow(result)'),
+    nbf.v4.new_code_cell('result = run_experiment("ros-building")\nshow(result)'),
+    nbf.v4.new_code_cell('result = run_experiment("motion-15")\nshow(result)'),
+]
+
 TOUR = [
     nbf.v4.new_markdown_cell(
         "# A tour: the environment, its graph observation, the policy and a training run"
@@ -152,7 +210,12 @@ for agent in (RandomAgent(), LearnedAgent(model, "ppo")):
 def main() -> None:
     (ROOT / "notebooks").mkdir(exist_ok=True)
     metadata = {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}}
-    notebooks = {"01_tour.ipynb": TOUR, **NOTEBOOKS, "06_team.ipynb": TEAM}
+    notebooks = {
+        "01_tour.ipynb": TOUR,
+        **NOTEBOOKS,
+        "06_team.ipynb": TEAM,
+        "07_any_graph.ipynb": ANY_GRAPH,
+    }
     for name, cells in notebooks.items():
         nb = nbf.v4.new_notebook(cells=cells, metadata=metadata)
         nbf.write(nb, ROOT / "notebooks" / name)
