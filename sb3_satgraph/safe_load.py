@@ -13,7 +13,8 @@ unpickled:
 * the observation space is rebuilt with
   :func:`~sb3_satgraph.envs.observation.observation_space` from the saved padding (the
   shapes in the readable text of ``data``) and the policy's ``observation_channels`` and
-  ``team_column``; the action space is ``Discrete(4)``;
+  ``team_column``; the action space is ``Discrete(K)`` (K the move slots, 4 on the
+  lattice);
 * schedules (``learning_rate``, ``lr_schedule``, ``clip_range``, ...) are rebuilt from
   their readable text as SB3's ``ConstantSchedule`` or ``LinearSchedule``;
 * the run-time state SB3 rebuilds when training starts (``_last_obs``,
@@ -238,6 +239,7 @@ def _observation_space(item: dict[str, Any], policy_kwargs: dict[str, Any], path
         observation_space,
         parse_channels,
     )
+    from sb3_satgraph.world.graph import MAX_DEGREE
 
     if not str(item.get(":type:", "")).endswith("gymnasium.spaces.dict.Dict'>"):
         raise _not_a_model(path, "its observation space is not a Dict of a SATGraph env")
@@ -250,6 +252,11 @@ def _observation_space(item: dict[str, Any], policy_kwargs: dict[str, Any], path
         raise _not_a_model(path, "its observation space is not a SATGraph env's") from None
     team_column = bool(policy_kwargs.get("team_column", False))
     width = len(feature_columns(channels, team_column))
+    slots = shapes.get("neighbors", (4,))
+    if len(slots) != 1 or not 1 <= slots[0] <= MAX_DEGREE or shapes.get("action_mask") != slots:
+        raise _not_a_model(
+            path, f"its neighbors {slots} are not (K,) move slots, K in [1, {MAX_DEGREE}]"
+        )
     if (
         not 1 <= max_nodes <= MAX_PADDED_NODES
         or not 1 <= max_edges <= MAX_PADDED_EDGES
@@ -260,7 +267,7 @@ def _observation_space(item: dict[str, Any], policy_kwargs: dict[str, Any], path
             f"its observation x {x_shape} does not match {max_nodes} nodes of {width} "
             "columns of its policy's channels",
         )
-    return observation_space(max_nodes, max_edges, channels, team_column)
+    return observation_space(max_nodes, max_edges, channels, team_column, slots[0])
 
 
 def _read_zip(path: str, raw: bytes) -> tuple[dict[str, Any], dict[str, Any], Any]:
@@ -350,14 +357,18 @@ def read_model_zip(path: str | os.PathLike[str]) -> SafeModelData:
         elif key == "observation_space":
             data[key] = _observation_space(item, policy_kwargs, name)
         elif key == "action_space":
-            if (
-                not str(item.get(":type:", "")).endswith("discrete.Discrete'>")
-                or str(item.get("n")) != "4"
-            ):
-                raise _not_a_model(name, "its action space is not Discrete(4)")
             from gymnasium import spaces
 
-            data[key] = spaces.Discrete(4)
+            from sb3_satgraph.world.graph import MAX_DEGREE
+
+            slots = str(item.get("n"))
+            if not str(item.get(":type:", "")).endswith("discrete.Discrete'>") or not (
+                slots.isdigit() and 1 <= int(slots) <= MAX_DEGREE
+            ):
+                raise _not_a_model(
+                    name, f"its action space is not Discrete(K), K in [1, {MAX_DEGREE}]"
+                )
+            data[key] = spaces.Discrete(int(slots))
         elif key in RUNTIME_STATE:
             data[key] = None
         elif key in SCHEDULES:
