@@ -97,3 +97,24 @@ def test_the_policy_refuses_an_action_space_that_is_not_its_slots():
     env = _prm_env()
     with pytest.raises(ValueError, match="Discrete"):
         SATGraphPolicy(env.observation_space, gym.spaces.Discrete(4), lambda _: 1e-3)
+
+
+def test_a_prm_model_loads_safely_to_the_same_actions(tmp_path):
+    from sb3_satgraph.safe_load import safe_load
+
+    env = _prm_env()
+    model = PPO(
+        SATGraphPolicy,
+        env,
+        n_steps=32,
+        batch_size=32,
+        n_epochs=1,
+        seed=0,
+        policy_kwargs=dict(hidden_dim=16),
+        device="cpu",
+    )
+    model.save(tmp_path / "prm.zip")
+    loaded = safe_load(tmp_path / "prm.zip")
+    assert loaded.action_space == env.action_space
+    obs, _ = env.reset(seed=2)
+    assert model.policy.predict_graph(obs) == loaded.policy.predict_graph(obs)
