@@ -164,7 +164,7 @@ SCENARIOS: dict[str, Scenario] = {
                 env=options,
                 plots=plots,
                 agents=(*BASELINE_AGENTS, f"hetero:{task}"),
-                # The verdict of issue 10 is read here: twice the episodes of the others.
+                # Twice the episodes of the others: the headline verdicts are read here.
                 episodes=100,
             )
             for task, env_id, options, plots in (
