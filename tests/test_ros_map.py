@@ -144,3 +144,29 @@ def test_the_shipped_building_map_is_one_connected_floor():
     env = SATGraphEnv(**{**options, "max_steps": 20})
     check_env(env, skip_render_check=True)
     assert BUILDING_MAP.is_file() and BUILDING_MAP.with_suffix(".pgm").is_file()
+
+
+def test_thin_walls_are_drawn_on_the_cut_edges(tmp_path):
+    def frame(door: bool) -> np.ndarray:
+        env = SATGraphEnv(
+            obstacles=_write_map(tmp_path, _two_rooms(door), f"d{door}"),
+            resolution=0.5,
+            sensor_range=0.4,
+            num_targets=0,
+            task="search",
+            render_mode="rgb_array",
+            render_cell_pixels=8,
+        )
+        env.reset(seed=0)
+        return env.render()
+
+    from sb3_satgraph.envs.rendering import _OBSTACLE
+
+    # The wall between columns 3 and 4 is the right edge of column 3's cells (x = 30, 31),
+    # rows 0-3 of the lattice at the bottom half of the frame; the door opens rows 1 and 2.
+    def wall_rows(image: np.ndarray) -> set[int]:
+        strip = (image[32:64, 30:32] == _OBSTACLE).all(axis=(1, 2))
+        return {3 - y // 8 for y in np.flatnonzero(strip)}
+
+    assert wall_rows(frame(False)) == {0, 1, 2, 3}
+    assert wall_rows(frame(True)) == {0, 3}

@@ -105,6 +105,16 @@ class Renderer:
         image[::c, :] = image[::c, :] // 2 + 20  # faint lattice lines
         image[:, ::c] = image[:, ::c] // 2 + 20
 
+        if graph.blocked is not None:
+            # Walls thinner than a cell (a ROS map's) on the cut edges: north and east sides.
+            for row, col, direction in np.argwhere(graph.blocked[..., :2]):
+                rs, cs = self._cell_slice(g, row, col)
+                block = image[rs, cs]
+                if direction == 0:
+                    block[:2, :] = _OBSTACLE
+                else:
+                    block[:, -2:] = _OBSTACLE
+
         for node in world.fov_nodes:
             rs, cs = self._cell_slice(g, rows[node], cols[node])
             block = image[rs, cs]

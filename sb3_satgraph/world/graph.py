@@ -339,6 +339,9 @@ class LatticeGraph(WorldGraph):
         targets = self.cells[:, None, :] + DIRECTIONS[None, :, :]
         inside = ((targets >= 0) & (targets < g)).all(axis=2)
         clipped = np.clip(targets, 0, g - 1)
+        #: ``(grid_size, grid_size, 4)`` edges cut between free cells (a ROS map's thin
+        #: walls), or None.
+        self.blocked = blocked
         if blocked is not None:
             inside &= ~blocked[self.cells[:, 0], self.cells[:, 1]]
         neighbors = np.where(inside, self.node_of_cell[clipped[..., 0], clipped[..., 1]], -1)
