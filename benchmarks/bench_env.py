@@ -1,5 +1,5 @@
-"""Environment steps per second (issue: 15x15 cluttered, sat, 6 targets, random valid
-actions, observation built every step, one process).
+"""Environment steps per second (15x15 cluttered, sat, 6 targets, random valid actions,
+observation built every step, one process; then 21x21, a PRM and the ROS building map).
 
 Run: ``make bench`` or ``python benchmarks/bench_env.py [--steps N]``.
 """
@@ -41,6 +41,13 @@ def main() -> None:
     big = dict(task="sat", grid_size=21, obstacles="cluttered", num_targets=20)
     rate = bench_env(args.steps // 4, **big)
     print(f"env  21x21 cluttered sat, 20 targets: {rate:10,.0f} steps/s (one process)")
+    rate = bench_env(args.steps // 2, **sat, graph="prm")
+    print(f"env  15x15 PRM (150 nodes), 6 targets: {rate:10,.0f} steps/s (one process)")
+    from sb3_satgraph.world.ros_map import BUILDING_MAP
+
+    building = dict(obstacles=str(BUILDING_MAP), resolution=1.5, sensor_range=2.2)
+    rate = bench_env(args.steps // 2, task="sat", num_targets=6, **building)
+    print(f"env  ROS building map, 6 targets    : {rate:10,.0f} steps/s (one process)")
 
 
 if __name__ == "__main__":
