@@ -50,9 +50,11 @@ def _assert_same_graph(got, want, edges: bool = True) -> None:
     assert th.equal(got.place_segments.ptr, want.place_segments.ptr)
 
 
-@pytest.mark.parametrize("chunk", [7, 1024])
-def test_minibatches_equal_decoding_them(chunk):
-    obs = _observations()
+@pytest.mark.parametrize("chunk, graph", [(7, None), (1024, None), (1024, "prm")])
+def test_minibatches_equal_decoding_them(chunk, graph):
+    # A PRM has 12 move slots: the native assembly takes any K.
+    obs = _observations(**({"graph": graph} if graph else {}))
+    assert obs["neighbors"].shape[1] == (12 if graph else 4)
     rollout = DecodedRollout(obs, chunk=chunk)  # 7: samples decoded in several chunks
     rng = np.random.default_rng(0)
     for indices in (rng.permutation(40)[:16], np.array([5, 5, 0, 39]), np.arange(40)):

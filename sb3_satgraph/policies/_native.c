@@ -47,7 +47,7 @@ static inline __m256 leaky(__m256 v, __m256 slope)
 }
 
 /* Bumped whenever a function's arguments or meaning change: native.py refuses a stale build. */
-int satgraph_native_version(void) { return 5; }
+int satgraph_native_version(void) { return 6; }
 
 static const struct {
     const char *name, *signature;
@@ -57,7 +57,7 @@ static const struct {
     {"satgraph_readouts_backward_places", "v:FFFFLLLFLIFFFFLIIi"},
     {"satgraph_spread", "v:LLFFFFIIii"},
     {"satgraph_matmul", "v:FFFFIIIii"},
-    {"satgraph_assemble", "i:LILLLLLLFLBLILLLLLFLIIi"},
+    {"satgraph_assemble", "i:LILLLLLLFLBILILLLLLFLIIi"},
     {"satgraph_check_graph", "i:LILLIILI"},
 };
 
@@ -418,10 +418,10 @@ void satgraph_matmul(const float *restrict X, const float *restrict Wt, const fl
 /* A minibatch's graph from a decoded rollout (decode.py, DecodedRollout.batch): each
  * sample's rows, its graph's CSR rows shifted into the minibatch's numbering, and its
  * neighbours. In: indices (B), per rollout sample its place count, first row and graph,
- * per graph its first place, the graphs' CSR (crow, cols, values), neighbours (S, 4) and
- * has_neighbor (S, 4); tables: T triples (source, destination, row bytes) of per-place
- * rows to gather. Out: place_batch (N), crow (N + 1), cols and values (nnz), neighbor
- * index (B, 4), 0 where there is no neighbour. The caller sizes the outputs for
+ * per graph its first place, the graphs' CSR (crow, cols, values), neighbours (S, K) and
+ * has_neighbor (S, K), K the move slots; tables: T triples (source, destination, row
+ * bytes) of per-place rows to gather. Out: place_batch (N), crow (N + 1), cols and values
+ * (nnz), neighbor index (B, K), 0 where there is no neighbour. The caller sizes the outputs for
  * num_places (N) and num_entries (nnz); when the samples hold another number, nothing is
  * written and the function returns -1 (0 on success). */
 int satgraph_assemble(const int64_t *restrict indices, int64_t B, const int64_t *restrict counts,
@@ -429,7 +429,7 @@ int satgraph_assemble(const int64_t *restrict indices, int64_t B, const int64_t 
                        const int64_t *restrict graph_place_ptr, const int64_t *restrict crow,
                        const int64_t *restrict cols, const float *restrict values,
                        const int64_t *restrict neighbors, const uint8_t *restrict has_neighbor,
-                       const int64_t *restrict tables, int64_t num_tables,
+                       int64_t K, const int64_t *restrict tables, int64_t num_tables,
                        int64_t *restrict place_offsets, int64_t *restrict entry_offsets,
                        int64_t *restrict out_batch, int64_t *restrict out_crow,
                        int64_t *restrict out_cols, float *restrict out_values,
@@ -465,8 +465,8 @@ int satgraph_assemble(const int64_t *restrict indices, int64_t B, const int64_t 
             const int64_t row_bytes = tables[3 * t + 2];
             memcpy(destination + first * row_bytes, source + place_ptr[s] * row_bytes, n * row_bytes);
         }
-        for (int k = 0; k < 4; ++k)
-            out_neighbors[4 * b + k] = has_neighbor[4 * s + k] ? neighbors[4 * s + k] - shift : 0;
+        for (int64_t k = 0; k < K; ++k)
+            out_neighbors[K * b + k] = has_neighbor[K * s + k] ? neighbors[K * s + k] - shift : 0;
     }
     return 0;
 }

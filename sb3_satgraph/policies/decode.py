@@ -385,9 +385,7 @@ class DecodedRollout:
             )
         batch_size = len(indices)
         counts = self.counts.index_select(0, indices)
-        # The native assembly is written for the lattice's 4 move slots.
-        native_layout = self.values.dtype == th.float32 and self.neighbors.shape[1] == 4
-        if not edges and native.available() and native_layout:
+        if not edges and native.available() and self.values.dtype == th.float32:
             return self._native_batch(indices, counts, terms)
         places = _ranges(self.place_ptr.index_select(0, indices), counts)  # rows of place_x
         graphs = self.graph_of.index_select(0, indices)

@@ -64,7 +64,7 @@ __all__ = [
 ]
 
 #: ``satgraph_native_version()`` of the C file these declarations were written for.
-_VERSION = 5
+_VERSION = 6
 #: The kernels' widths (every embedding width and attention width) are multiples of this:
 #: their loops step over 8 float32 lanes (one AVX2 register) without a remainder loop.
 WIDTH_MULTIPLE = 8
@@ -201,6 +201,7 @@ _DECLARATIONS: dict[str, tuple[_Type, dict[str, _Type]]] = {
             values=_FLOATS,
             neighbors=_INT64S,
             has_neighbor=_BYTES,
+            num_slots=_INT64,
             tables=_INT64S,
             num_tables=_INT64,
             place_offsets=_INT64S,
@@ -856,8 +857,8 @@ class RolloutArrays:
 
     Per rollout sample ``s``: ``counts[s]`` places, the first at row ``place_ptr[s]`` of
     the per-place tables, its graph ``graph_of[s]``, ``sample_entries[s]`` adjacency
-    entries, its neighbours' places ``neighbors[s]`` ``(S, 4)`` in its graph's numbering
-    and ``has_neighbor[s]`` ``(S, 4)`` (bool). Per graph ``g``: its first place
+    entries, its neighbours' places ``neighbors[s]`` ``(S, K)`` in its graph's numbering
+    and ``has_neighbor[s]`` ``(S, K)`` (bool), ``K`` the move slots. Per graph ``g``: its first place
     ``graph_place_ptr[g]`` in the graphs' numbering, whose CSR rows are ``crow``,
     ``cols``, ``values`` (all graphs' rows stacked, ``crow`` one longer).
     """
@@ -881,7 +882,7 @@ class Minibatch(NamedTuple):
     crow: th.Tensor  #: ``(N + 1,)`` the adjacency's CSR rows
     cols: th.Tensor  #: ``(nnz,)``
     values: th.Tensor  #: ``(nnz,)``
-    neighbors: th.Tensor  #: ``(B, 4)`` the neighbours' places, 0 where there is none
+    neighbors: th.Tensor  #: ``(B, K)`` the neighbours' places, 0 where there is none
     rows: list[th.Tensor]  #: each table's rows of the minibatch's places
 
 
@@ -910,7 +911,10 @@ def _assemble_op(
         batch_size == 0 or (0 <= int(indices.min()) and int(indices.max()) < num_samples),
         f"indices must lie in [0, {num_samples})",
     )
-    _require(neighbors.shape == has_neighbor.shape == (num_samples, 4), "neighbors: (S, 4)")
+    num_slots = neighbors.shape[-1] if neighbors.dim() == 2 else -1
+    _require(
+        neighbors.shape == has_neighbor.shape == (num_samples, num_slots), "neighbors: (S, K)"
+    )
     _require(len(place_ptr) == len(graph_of) == num_samples, "place_ptr, graph_of: (S,)")
     _require(len(cols) == len(values), "cols and values must have one length")
     extent = int((place_ptr + counts).max()) if num_samples else 0
@@ -921,7 +925,7 @@ def _assemble_op(
     out_crow = th.empty(num_places + 1, dtype=th.long)
     out_cols = th.empty(num_entries, dtype=th.long)
     out_values = th.empty(num_entries, dtype=values.dtype)
-    out_neighbors = th.empty(batch_size, 4, dtype=th.long)
+    out_neighbors = th.empty(batch_size, num_slots, dtype=th.long)
     offsets = th.empty(2, batch_size, dtype=th.long)
     rows = [table.new_empty(num_places, *table.shape[1:]) for table in tables]
     triples = th.tensor(
@@ -943,6 +947,7 @@ def _assemble_op(
         values=values.contiguous(),
         neighbors=neighbors.contiguous(),
         has_neighbor=has_neighbor.contiguous(),
+        num_slots=num_slots,
         tables=triples,
         num_tables=len(tables),
         place_offsets=offsets[0],
@@ -968,7 +973,7 @@ def _(indices, counts, place_ptr, graph_of, neighbors, has_neighbor, graph_place
         indices.new_empty(num_places + 1, **long),
         indices.new_empty(num_entries, **long),
         values.new_empty(num_entries),
-        indices.new_empty(indices.shape[0], 4, **long),
+        indices.new_empty(indices.shape[0], neighbors.shape[-1], **long),
         [table.new_empty(num_places, *table.shape[1:]) for table in tables],
     )
 
