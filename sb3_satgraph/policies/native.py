@@ -858,9 +858,9 @@ class RolloutArrays:
     Per rollout sample ``s``: ``counts[s]`` places, the first at row ``place_ptr[s]`` of
     the per-place tables, its graph ``graph_of[s]``, ``sample_entries[s]`` adjacency
     entries, its neighbours' places ``neighbors[s]`` ``(S, K)`` in its graph's numbering
-    and ``has_neighbor[s]`` ``(S, K)`` (bool), ``K`` the move slots. Per graph ``g``: its first place
-    ``graph_place_ptr[g]`` in the graphs' numbering, whose CSR rows are ``crow``,
-    ``cols``, ``values`` (all graphs' rows stacked, ``crow`` one longer).
+    and ``has_neighbor[s]`` ``(S, K)`` (bool), ``K`` the move slots. Per graph ``g``: its
+    first place ``graph_place_ptr[g]`` in the graphs' numbering, whose CSR rows are
+    ``crow``, ``cols``, ``values`` (all graphs' rows stacked, ``crow`` one longer).
     """
 
     counts: th.Tensor
