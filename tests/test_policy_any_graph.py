@@ -118,3 +118,22 @@ def test_a_prm_model_loads_safely_to_the_same_actions(tmp_path):
     assert loaded.action_space == env.action_space
     obs, _ = env.reset(seed=2)
     assert model.policy.predict_graph(obs) == loaded.policy.predict_graph(obs)
+
+
+def test_satgraph_eval_sets_a_graph_file_and_a_ros_map(tmp_path, capsys):
+    from sb3_satgraph.cli.evaluate import main as eval_main
+    from sb3_satgraph.world.ros_map import BUILDING_MAP
+
+    graph_file = tmp_path / "waypoints.graphml"
+    waypoints = _waypoint_graph()
+    for _, data in waypoints.nodes(data=True):  # GraphML stores scalars: x and y
+        data["x"], data["y"] = (float(v) for v in data.pop("pos"))
+    nx.write_graphml(waypoints, graph_file)
+    for option in (f"graph={graph_file}", "graph=prm", f"obstacles={BUILDING_MAP}"):
+        out = tmp_path / option.split("=")[0] / str(len(option))
+        argv = ["--scenario", "demo", "--agents", "greedy,hetero:sat", "--episodes", "1"]
+        argv += ["--workers", "1", "--set", option, "--set", "max_steps=8", "--out", str(out)]
+        if option.startswith("obstacles"):
+            argv += ["--set", "resolution=1.5", "--set", "sensor_range=2.2"]
+        assert eval_main(argv) == 0, capsys.readouterr().err
+        assert (out / "episodes.csv").is_file()

@@ -82,6 +82,10 @@ class Scenario:
         out = []
         for values in itertools.product(*(sweep[k] for k in keys)) if keys else [()]:
             options = {**self.env, **dict(zip(keys, values, strict=True)), **overrides}
+            if "grid_size" not in overrides and _own_map(overrides):
+                # The scenario's lattice size describes its generated maps: a map or graph
+                # of the user's own has its own size.
+                options.pop("grid_size", None)
             label = ",".join(f"{k}={v}" for k, v in zip(keys, values, strict=True)) or "all"
             out.append((label, options))
         return out
@@ -93,6 +97,14 @@ class Scenario:
         skipped = set(overrides or {}) | set(self.paired_sweep)
         keys = [k for k in self.sweep if k not in skipped]
         return ",".join(f"{k}={options[k]}" for k in keys) or "all"
+
+
+def _own_map(overrides: dict[str, Any]) -> bool:
+    """Whether ``overrides`` bring a map or graph file (or object) of the user's own."""
+    obstacles, graph = overrides.get("obstacles"), overrides.get("graph")
+    generated = isinstance(obstacles, str) and obstacles in ("empty", "cluttered")
+    own_graph = graph is not None and not (isinstance(graph, str) and graph == "prm")
+    return (obstacles is not None and not generated) or own_graph
 
 
 def _search(size: int, figure: str) -> Scenario:

@@ -912,9 +912,7 @@ def _assemble_op(
         f"indices must lie in [0, {num_samples})",
     )
     num_slots = neighbors.shape[-1] if neighbors.dim() == 2 else -1
-    _require(
-        neighbors.shape == has_neighbor.shape == (num_samples, num_slots), "neighbors: (S, K)"
-    )
+    _require(neighbors.shape == has_neighbor.shape == (num_samples, num_slots), "neighbors: (S, K)")
     _require(len(place_ptr) == len(graph_of) == num_samples, "place_ptr, graph_of: (S,)")
     _require(len(cols) == len(values), "cols and values must have one length")
     extent = int((place_ptr + counts).max()) if num_samples else 0
