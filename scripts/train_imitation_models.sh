@@ -25,3 +25,7 @@ $T --task search --expert rollout --rounds 4 --imitation-epochs 3 --steps-per-ro
 # is greedy planning with the same reward weights.
 $T --task sat --rounds 4 --imitation-epochs 3 --steps-per-round 8000 --steps 80000 \
     --w-search 0.5 --w-track 3.0 --variant "track3$SUFFIX" --select-episodes 0
+# PRM graphs of the same maps (MODEL.md 12, SATGraph-SAT-PRM-v0, 12 move slots): greedy as
+# the teacher; ships its last checkpoint.
+$T --task sat --env-id SATGraph-SAT-PRM-v0 --variant "prm$SUFFIX" --rounds 4 --imitation-epochs 3 \
+    --steps-per-round 6000 --steps 40000 --select-episodes 0 --bound-target-xi
