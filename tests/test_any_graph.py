@@ -452,3 +452,17 @@ def test_a_wide_graph_renders_within_the_frame_bound():
     env.reset(seed=0)
     frame = env.render()
     assert max(frame.shape[:2]) <= 8192
+
+
+def test_episodes_report_the_distance_travelled_in_metres():
+    from sb3_satgraph.baselines import make_baseline
+    from sb3_satgraph.evaluation import run_episode
+
+    lattice = SATGraphEnv(grid_size=9, num_targets=2, max_steps=30, resolution=2.5)
+    result = run_episode(lattice, make_baseline("greedy"), seed=3)
+    assert result.robot_metres[0] == pytest.approx(2.5 * result.robot_distance[0])
+    prm = SATGraphEnv(graph="prm", grid_size=9, num_targets=2, max_steps=30)
+    result = run_episode(prm, make_baseline("greedy"), seed=3)
+    # PRM edges have other lengths than the spacing: metres are not moves x resolution.
+    assert result.robot_distance[0] > 0 and result.robot_metres[0] > 0
+    assert result.robot_metres[0] != pytest.approx(5.5 * result.robot_distance[0])

@@ -46,6 +46,9 @@ class EpisodeResult:
     num_robots: int = 1
     #: Lattice steps each robot travelled (its moves that changed its node), robot order.
     robot_distance: tuple[int, ...] = ()
+    #: Each robot's travelled distance in metres (MODEL.md 12): the length of its moves'
+    #: edges (one lattice step is ``resolution`` metres).
+    robot_metres: tuple[float, ...] = ()
 
     @property
     def steps(self) -> int:
@@ -122,12 +125,15 @@ class _Trace:
         self.rewards, self.distances = [0.0], []
         self.robots = env.world.robots.copy()
         self.travelled = np.zeros(len(self.robots), dtype=np.int64)
+        self.metres = np.zeros(len(self.robots))
         self.record()
 
     def record(self) -> None:
         world = self.env.world
         # A masked move leaves a robot in place: only moves that change its node count.
         self.travelled += world.robots != self.robots
+        positions = world.graph.positions
+        self.metres += np.linalg.norm(positions[world.robots] - positions[self.robots], axis=1)
         self.robots = world.robots.copy()
         n = world.graph.num_nodes
         self.search.append(world.search_entropy_total)
@@ -163,6 +169,7 @@ class _Trace:
             mean_target_distance=float(np.mean(self.distances)),
             num_robots=len(self.robots),
             robot_distance=tuple(int(d) for d in self.travelled),
+            robot_metres=tuple(float(d) for d in self.metres),
         )
 
 

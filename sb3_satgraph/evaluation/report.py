@@ -53,7 +53,8 @@ def step_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
 def episode_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
     """One row per episode: its summary metrics, the team's size, the step at which every
     target had been discovered (NaN: never) and each robot's travelled distance
-    (``distance_robot_<i>``, lattice steps; ``distance_mean`` over the robots)."""
+    (``distance_robot_<i>``, moves; ``distance_mean`` over the robots; ``metres_mean`` the
+    mean in metres)."""
     rows = []
     for key, r in results:
         split = r.split()
@@ -83,6 +84,7 @@ def episode_table(results: list[tuple[dict, EpisodeResult]]) -> pd.DataFrame:
                 **{c: split[c] / m for c in metrics.CATEGORIES},
                 "num_robots": r.num_robots,
                 "distance_mean": float(np.mean(r.robot_distance)) if r.robot_distance else np.nan,
+                "metres_mean": float(np.mean(r.robot_metres)) if r.robot_metres else np.nan,
                 **{f"distance_robot_{i}": d for i, d in enumerate(r.robot_distance)},
             }
         )
