@@ -5,8 +5,8 @@
 shipped model's logits and deterministic actions on them, as written by the network
 before the constant abstract row's attention was narrowed to its ``is_abstract`` column
 (``hetero-search``, ``hetero-sat-prm``, ``hetero-track`` and their ``-seed2``, trained
-after that, by the
-current network; the PRM models on these lattice observations, 4 of their 12 slots).
+after that, by the current network; the PRM models on these lattice observations, 4 of
+their 12 slots).
 """
 
 from __future__ import annotations
