@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sb3_satgraph import SATGraphEnv
 from sb3_satgraph.cli.train import build_zoo_argv
 from sb3_satgraph.evaluation import evaluate
 from sb3_satgraph.evaluation.agents import LearnedAgent
 from sb3_satgraph.pretrained import available_models, load_pretrained, model_path
+from sb3_satgraph.pretrained_env import make_pretrained_env
 from sb3_satgraph.training import default_config, latest_checkpoint
 
 BIN = Path(sys.executable).parent
@@ -149,13 +149,14 @@ def test_shipped_model_acts_on_its_env(name):
     if meta.get("team_column"):  # a team model acts for each robot of a team env
         _team_model_acts(model, meta, channels)
         return
-    env = SATGraphEnv(task=meta["task"], num_targets=3, max_steps=30, observation_channels=channels)
+    # The env it was made for (a PRM model's has 12 move slots), then a larger map.
+    env = make_pretrained_env(name, num_targets=3, max_steps=30)
     obs, _ = env.reset(seed=99)
     for _ in range(30):
         action, _ = model.predict(obs, deterministic=True)
         assert obs["action_mask"][int(action)] == 1
         obs, *_ = env.step(int(action))
-    big = SATGraphEnv(task=meta["task"], grid_size=21, num_targets=3, observation_channels=channels)
+    big = make_pretrained_env(name, grid_size=21, num_targets=3)
     obs, _ = big.reset(seed=1)
     assert obs["action_mask"][int(model.policy.predict_graph(obs))] == 1
     assert np.isfinite(meta["timesteps"])
