@@ -4,7 +4,9 @@
 ``SATGraph-SAT-v0`` and of ``SATGraph-Team-v0``, with the three extra channels) and each
 shipped model's logits and deterministic actions on them, as written by the network
 before the constant abstract row's attention was narrowed to its ``is_abstract`` column
-(``hetero-search`` and ``-seed2``, retrained after that, by the current network).
+(``hetero-search``, ``hetero-sat-prm``, ``hetero-track`` and their ``-seed2``, trained
+after that, by the current network; the PRM models on these lattice observations, 4 of
+their 12 slots).
 """
 
 from __future__ import annotations
@@ -161,6 +163,10 @@ def test_shipped_models_act_as_before(reference, name):
     probabilities = th.softmax(features[:, :4], dim=1).numpy()
     before = th.softmax(th.as_tensor(reference[f"logits/{name}"]), dim=1).numpy()
     np.testing.assert_allclose(probabilities, before, atol=1e-6)
+    log_probabilities = th.log_softmax(features[:, :4], dim=1).numpy()
+    log_before = th.log_softmax(th.as_tensor(reference[f"logits/{name}"]), dim=1).numpy()
+    allowed = obs["action_mask"] > 0.5
+    np.testing.assert_allclose(log_probabilities[allowed], log_before[allowed], atol=1e-5)
     assert np.array_equal(model.policy.predict_graph(obs), reference[f"actions/{name}"])
 
 

@@ -11,8 +11,13 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
+from sb3_satgraph.world.motion import TARGET_MOTIONS
+from sb3_satgraph.world.ros_map import BUILDING_MAP
+
 BASELINE_AGENTS = ("random", "lawnmower", "greedy", "nbv1", "nbv3")
 OBSTACLES = ("empty", "cluttered")
+#: The planners that plan on any graph (lawnmower needs the lattice's lanes, MODEL.md 12).
+GRAPH_AGENTS = ("random", "greedy", "nbv1", "nbv3")
 #: Team sizes of ``team-21`` (MODEL.md 11).
 TEAM_SIZES = (1, 2, 4)
 #: Learned team policies (``team_column=True``) that ``team-21`` evaluates: the shipped
@@ -51,6 +56,9 @@ class Scenario:
     plots: tuple[str, ...] = ()
     agents: tuple[str, ...] = BASELINE_AGENTS
     episodes: int = 50
+    #: Swept options whose points meet the same episodes (the same seeds: the same maps,
+    #: starts and draws), so that the points can be compared episode by episode.
+    paired_sweep: tuple[str, ...] = ()
 
     def describe(
         self, overrides: dict[str, Any] | None = None, grid_sizes: set[int] | None = None
@@ -74,9 +82,29 @@ class Scenario:
         out = []
         for values in itertools.product(*(sweep[k] for k in keys)) if keys else [()]:
             options = {**self.env, **dict(zip(keys, values, strict=True)), **overrides}
+            if "grid_size" not in overrides and _own_map(overrides):
+                # The scenario's lattice size describes its generated maps: a map or graph
+                # of the user's own has its own size.
+                options.pop("grid_size", None)
             label = ",".join(f"{k}={v}" for k, v in zip(keys, values, strict=True)) or "all"
             out.append((label, options))
         return out
+
+    def seed_label(self, options: dict[str, Any], overrides: dict[str, Any] | None = None) -> str:
+        """What an episode's seed is derived from at the point with ``options`` (as
+        :meth:`points` gives them for ``overrides``): the point's label without the
+        :attr:`paired_sweep` options."""
+        skipped = set(overrides or {}) | set(self.paired_sweep)
+        keys = [k for k in self.sweep if k not in skipped]
+        return ",".join(f"{k}={options[k]}" for k in keys) or "all"
+
+
+def _own_map(overrides: dict[str, Any]) -> bool:
+    """Whether ``overrides`` bring a map or graph file (or object) of the user's own."""
+    obstacles, graph = overrides.get("obstacles"), overrides.get("graph")
+    generated = isinstance(obstacles, str) and obstacles in ("empty", "cluttered")
+    own_graph = graph is not None and not (isinstance(graph, str) and graph == "prm")
+    return (obstacles is not None and not generated) or own_graph
 
 
 def _search(size: int, figure: str) -> Scenario:
@@ -148,7 +176,7 @@ SCENARIOS: dict[str, Scenario] = {
                 env=options,
                 plots=plots,
                 agents=(*BASELINE_AGENTS, f"hetero:{task}"),
-                # The verdict of issue 10 is read here: twice the episodes of the others.
+                # Twice the episodes of the others: the headline verdicts are read here.
                 episodes=100,
             )
             for task, env_id, options, plots in (
@@ -171,6 +199,66 @@ SCENARIOS: dict[str, Scenario] = {
                     ("thresholds",),
                 ),
             )
+        ),
+        Scenario(
+            name="motion-15",
+            description=(
+                "Targets that move otherwise than the beliefs assume: the SATGraph-SAT-v0 "
+                "set-up with random-walk, persistent and evasive targets (MODEL.md 13)"
+            ),
+            env=dict(
+                task="sat", grid_size=15, obstacles="cluttered", num_targets=(1, 6), max_steps=800
+            ),
+            sweep={"target_motion": TARGET_MOTIONS},
+            # The same maps, starts and random-walk draws under every motion (MODEL.md 13),
+            # so each agent's loss from the mismatch is paired episode by episode.
+            paired_sweep=("target_motion",),
+            plots=("discovered", "thresholds"),
+            agents=(*BASELINE_AGENTS, "hetero:sat"),
+        ),
+        Scenario(
+            name="heldout-sat-prm",
+            description=(
+                "The SATGraph-SAT-PRM-v0 training set-up on held-out seeds: probabilistic "
+                "roadmaps of 15x15 cluttered maps, 1 to 6 targets (MODEL.md 12)"
+            ),
+            env=dict(task="sat", graph="prm", num_targets=(1, 6), max_steps=800),
+            plots=("discovered", "thresholds"),
+            # The PRM model, then the lattice model zero-shot (12 move slots, not 4).
+            agents=(*GRAPH_AGENTS, "hetero:sat-prm", "hetero:sat"),
+            episodes=100,
+        ),
+        Scenario(
+            name="prm-21",
+            description=(
+                "Search and track on probabilistic roadmaps of 21x21 cluttered maps, 20 "
+                "targets (MODEL.md 12; sat-21 on a PRM)"
+            ),
+            env=dict(task="sat", graph="prm", grid_size=21, num_targets=20),
+            plots=("discovered", "thresholds"),
+            agents=(*GRAPH_AGENTS, "hetero:sat-prm", "hetero:sat"),
+            # 2000 steps of NBV m_p=3 with 20 targets: 20 episodes, as team-21.
+            episodes=20,
+        ),
+        Scenario(
+            name="ros-building",
+            description=(
+                "Search and track on a ROS map_server map of a building floor (24 m x 18 m, "
+                "rooms off a corridor, thin walls), 1 to 6 targets (MODEL.md 12)"
+            ),
+            # A 1.5 m lattice (16x16, 167 free nodes) and the sensor and position scales of
+            # the training set-up in lattice steps (8 / 5.5 and 77 / 5.5 of them).
+            env=dict(
+                task="sat",
+                obstacles=str(BUILDING_MAP),
+                resolution=1.5,
+                sensor_range=2.2,
+                position_scale=21.0,
+                num_targets=(1, 6),
+                max_steps=800,
+            ),
+            plots=("discovered", "thresholds"),
+            agents=(*BASELINE_AGENTS, "hetero:sat"),
         ),
         Scenario(
             name="team-21",
