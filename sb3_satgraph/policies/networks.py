@@ -417,6 +417,7 @@ class HeteroGraphEncoder(nn.Module):
         keys = _gather_rows(x, graph.neighbors)  # the first attention's keys
         hidden, last = self.layers[:-1], self.layers[-1]
         h = x
+        fuse = False  # the last hidden GCN and the readouts by the native operator
         for depth, layer in enumerate(hidden):
             attention = layer.convs[NEIGHBOR_TO_ABSTRACT] if self.local_attention else None
             if attention is not None:
@@ -428,12 +429,15 @@ class HeteroGraphEncoder(nn.Module):
                 if place_spread is None:
                     place_spread = spread_with_ones(graph.adjacency, x)
                 z, keys = _first_gcn_layer(gcn, place_spread, graph.neighbors)
-            elif depth == len(hidden) - 1 and z.requires_grad and self._native(z, graph):
-                # This layer's GCN and the last layer's readouts, fused (training).
+                # Training at depth >= 3 fuses the last hidden layer with the readouts.
+                fuse = len(hidden) >= 2 and z.requires_grad and self._native(z, graph)
+            elif fuse and depth == len(hidden) - 1:
                 return _fused_tail_readouts(layer, last, z, abstract, graph)
             else:
                 z, keys = _gcn_pre_activation(gcn, graph.adjacency, h), None
-            h = th.relu(z)
+            # In place (addmm keeps no output for its backward), except where the fused
+            # operator reads this pre-activation next.
+            h = th.relu(z) if fuse and depth == len(hidden) - 2 else z.relu_()
         use_native = not h.requires_grad and self._native(h, graph)
         return _last_layer_readouts(last, h, abstract, graph, use_native)
 
