@@ -435,9 +435,14 @@ class HeteroGraphEncoder(nn.Module):
                 return _fused_tail_readouts(layer, last, z, abstract, graph)
             else:
                 z, keys = _gcn_pre_activation(gcn, graph.adjacency, h), None
-            # In place (addmm keeps no output for its backward), except where the fused
-            # operator reads this pre-activation next.
-            h = th.relu(z) if fuse and depth == len(hidden) - 2 else z.relu_()
+            if fuse and depth == len(hidden) - 2:
+                # The fused operator applies this ReLU itself: only the next attention's
+                # keys (the neighbours' rows) are needed of the activation.
+                if keys is None and self.local_attention:
+                    keys = _gather_rows(z, graph.neighbors).relu()
+                h = None
+            else:
+                h = z.relu_()  # in place: addmm keeps no output for its backward
         use_native = not h.requires_grad and self._native(h, graph)
         return _last_layer_readouts(last, h, abstract, graph, use_native)
 
