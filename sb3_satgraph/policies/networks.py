@@ -414,7 +414,7 @@ class HeteroGraphEncoder(nn.Module):
         """
         graph = _Graph(data)
         x, abstract = data[PLACE].x, data[ABSTRACT].x
-        keys = _gather_rows(x, graph.neighbors)  # the first attention's keys
+        keys = None  # the next attention's keys, gathered where first needed
         hidden, last = self.layers[:-1], self.layers[-1]
         h = x
         fuse = False  # the last hidden GCN and the readouts by the native operator
