@@ -1,6 +1,14 @@
 """Train (or resume) the shipped team model and export it into sb3_satgraph/models/.
 
+    python scripts/train_team_model.py --recipe team-imitation --from hetero-sat --seed 1
     python scripts/train_team_model.py --from hetero-sat --num-robots 2 --steps 120000
+
+Recipe ``team-imitation`` (the shipped one): ``satgraph-imitate`` on ``SATGraph-Team-v0``
+from the greedy team planner, the student starting as independent play of ``--from``,
+its chunks mixing 2 and 4 robots on 21x21 empty and cluttered maps with 10-20 targets
+(:data:`TEAM_MIXTURE`, the regime of the ``team-21`` scenario), rounds kept in
+``logs/pretrained/<name>/imitate/`` and resumed when run again; ``--steps`` > 0 adds PPO
+fine-tuning from the cloned model.
 
 Recipe ``team-warm-start``: the team model starts as independent play of the shipped
 single-robot model ``--from`` (``sb3_satgraph.training.team.team_model_from_single``: the
@@ -31,13 +39,29 @@ from sb3_satgraph.training.team import team_model_from_single
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV_ID = "SATGraph-Team-v0"
+#: The imitation recipe's set-ups, chunk by chunk (``satgraph-imitate --env-mixture``).
+TEAM_MIXTURE = [
+    {"num_robots": 4, "obstacles": "cluttered"},
+    {"num_robots": 2, "obstacles": "empty"},
+    {"num_robots": 4, "obstacles": "empty"},
+    {"num_robots": 2, "obstacles": "cluttered"},
+]
+#: Options of every chunk of the imitation recipe besides the zoo config's.
+TEAM_IMITATION_ENV = {"grid_size": 21, "num_targets": (10, 20), "max_steps": 500}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--from", dest="single", default="hetero-sat", help="shipped model")
     parser.add_argument("--num-robots", type=int, default=2)
-    parser.add_argument("--steps", type=int, required=True, help="robot steps of PPO")
+    parser.add_argument(
+        "--recipe", choices=("team-imitation", "team-warm-start"), default="team-warm-start"
+    )
+    parser.add_argument("--steps", type=int, default=0, help="robot steps of PPO")
+    parser.add_argument("--rounds", type=int, default=5, help="imitation rounds")
+    parser.add_argument("--steps-per-round", type=int, default=24000, help="imitation states")
+    parser.add_argument("--imitation-epochs", type=int, default=3, help="passes per round")
+    parser.add_argument("--imitation-lr", type=float, default=5e-4, help="imitation step size")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--save-freq", type=int, default=8000, help="team steps")
     parser.add_argument("--variant", default="", help="suffix, e.g. seed2")
@@ -48,11 +72,42 @@ def main() -> None:
     env_kwargs = {**zoo_entry("ppo_finetune", ENV_ID)["env_kwargs"], "num_robots": args.num_robots}
     start = time.time()
     initial = log_root / "initial.zip"
-    if not initial.is_file():
+    imitation: dict = {}
+    if args.recipe == "team-imitation":
+        initial = log_root / "imitated.zip"
+        command = [
+            str(Path(sys.executable).with_name("satgraph-imitate")),
+            *("--env", ENV_ID, "--expert", "greedy", "--initial-model", args.single),
+            *("--rounds", str(args.rounds), "--steps-per-round", str(args.steps_per_round)),
+            *("--epochs", str(args.imitation_epochs), "--lr", str(args.imitation_lr)),
+            *("--seed", str(args.seed), "--out", str(initial)),
+            *("--work-dir", str(log_root / "imitate"), "--no-progress"),
+            *("--env-mixture", json.dumps(TEAM_MIXTURE)),
+            "--env-kwargs",
+            *(f"{key}:{value!r}" for key, value in TEAM_IMITATION_ENV.items()),
+            *(f"{key}:{value!r}" for key, value in env_kwargs.items() if key != "num_robots"),
+        ]
+        if not initial.is_file():
+            subprocess.run(command, check=True, cwd=ROOT)
+        summary = json.loads((log_root / "imitate" / "summary.json").read_text())
+        last = summary["rounds"][-1]
+        imitation = {
+            "teacher": "greedy",
+            "env_mixture": TEAM_MIXTURE,
+            "env_kwargs": TEAM_IMITATION_ENV,
+            "rounds": len(summary["rounds"]),
+            "labelled_states": last["dataset"],
+            "cross_entropy": round(last["cross_entropy_after"], 4),
+            "agreement": round(last["agreement_after"], 4),
+            "wall_clock_s": round(sum(r["wall_clock_s"] for r in summary["rounds"]), 1),
+        }
+    elif not initial.is_file():
         single = load_pretrained(args.single)
         extra = {k: v for k, v in env_kwargs.items() if k not in ("num_robots",)}
         extra.pop("observation_channels", None)  # the single model's own are used
         team_model_from_single(single, args.num_robots, args.seed, extra).save(initial)
+    if args.recipe == "team-warm-start" and args.steps <= 0:
+        parser.error("--recipe team-warm-start needs --steps > 0 (robot steps of PPO)")
     command = [
         str(Path(sys.executable).with_name("satgraph-train")),
         *("--algo", "ppo", "--env", ENV_ID, "--seed", str(args.seed)),
@@ -64,14 +119,17 @@ def main() -> None:
     checkpoints = list((log_root / "ppo").glob(f"{ENV_ID}_*/rl_model_*_steps.zip"))
     finals = list((log_root / "ppo").glob(f"{ENV_ID}_*/{ENV_ID}.zip"))
     newest = max((int(p.stem.split("_")[2]) for p in checkpoints), default=0)
-    if not (finals and newest >= args.steps):
+    if args.steps > 0 and not (finals and newest >= args.steps):
         if checkpoints:
             folder = max(checkpoints, key=lambda p: int(p.stem.split("_")[2])).parent
             command += ["--resume", str(folder)]
         else:
             command += ["-i", str(initial)]
         subprocess.run(command, check=True, cwd=ROOT)
-    final = max((log_root / "ppo").glob(f"{ENV_ID}_*/{ENV_ID}.zip"), key=os.path.getmtime)
+    if args.steps > 0:
+        final = max((log_root / "ppo").glob(f"{ENV_ID}_*/{ENV_ID}.zip"), key=os.path.getmtime)
+    else:
+        final = initial
     model = PPO.load(final, device="cpu")
     shipped = ship_model(final, name)
     meta = {
@@ -86,10 +144,16 @@ def main() -> None:
         "overrides": [],
         "w_search": 1.0,
         "w_track": 1.0,
-        "recipe": "team-warm-start",
+        "recipe": args.recipe,
+        **({"imitation": imitation} if imitation else {}),
         "initial_model": args.single,
         "initial_model_sha256": file_hash(model_path(args.single)),
-        "num_robots": args.num_robots,
+        # The largest team it was trained with (the env make_pretrained_env builds).
+        "num_robots": (
+            args.num_robots
+            if args.recipe == "team-warm-start"
+            else max(entry["num_robots"] for entry in TEAM_MIXTURE)
+        ),
         "team_column": True,
         "observation_channels": list(env_kwargs.get("observation_channels", [])),
         "abstract_input": model.policy.features_extractor.network.abstract_input,

@@ -320,4 +320,31 @@ def test_rollout_goals_option_is_checked():
 def test_only_the_rollout_planner_refuses_teams():
     from sb3_satgraph.baselines import BASELINES
 
-    assert [name for name in BASELINES if not BASELINES[name]().plans_teams] == ["rollout"]
+    assert [name for name in BASELINES if not BASELINES[name]().plans_teams] == ["rollout", "oracle-rollout"]
+
+
+def test_the_oracle_rollout_plays_futures_of_the_true_targets():
+    from sb3_satgraph.baselines import OracleRolloutAgent
+
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=4, max_steps=60)
+    obs, info = env.reset(seed=4)
+    for _ in range(5):
+        obs, _, _, _, info = env.step(int(np.flatnonzero(obs["action_mask"])[0]))
+    assert not env.world.known.all()  # some targets are still undiscovered
+    agent = make_baseline("oracle-rollout:samples=3:horizon=6")
+    assert isinstance(agent, OracleRolloutAgent)
+    agent.reset(env, 9)
+    futures, hidden = agent._draw_futures()
+    assert hidden == 0.0 and futures.size == 3
+    np.testing.assert_array_equal(futures.targets, np.tile(env.world.targets, (3, 1)))
+    assert futures.present.all()
+    np.testing.assert_array_equal(futures.known[0], env.world.known)
+    # Its decisions depend on where the undiscovered targets are: it does read them.
+    decisions = set()
+    for node in np.flatnonzero(env.world.graph.hop_distances[env.world.robot] == 3):
+        moved = copy.deepcopy(env)
+        # Every undiscovered target on one node three hops away.
+        moved.world.targets[~moved.world.known] = node
+        agent.reset(moved, 9)
+        decisions.add(agent.act(obs, info))
+    assert len(decisions) > 1

@@ -4,7 +4,7 @@ from sb3_satgraph.baselines.base import Agent, RandomAgent
 from sb3_satgraph.baselines.greedy import GreedyAgent, viewpoint_gains
 from sb3_satgraph.baselines.lawnmower import LawnmowerAgent
 from sb3_satgraph.baselines.nbv import NBVAgent
-from sb3_satgraph.baselines.rollout import RolloutAgent, parse_options
+from sb3_satgraph.baselines.rollout import OracleRolloutAgent, RolloutAgent, parse_options
 
 #: The baselines by the names the evaluation harness uses.
 BASELINES = {
@@ -16,9 +16,11 @@ BASELINES = {
     # The thesis's "search prioritized" NBV variant (section 5.6.2).
     "nbv3-search": lambda: NBVAgent(hops=3, horizon=3, search_weight=3.0, track_weight=0.5),
     "rollout": RolloutAgent,
+    # Reads the true targets: the rollout family's ceiling, never a baseline of the results.
+    "oracle-rollout": OracleRolloutAgent,
 }
 #: Baselines that take options in their name: ``rollout:samples=16:horizon=60``.
-CONFIGURABLE = {"rollout": RolloutAgent}
+CONFIGURABLE = {"rollout": RolloutAgent, "oracle-rollout": OracleRolloutAgent}
 
 
 def is_baseline(spec: str) -> bool:
@@ -56,6 +58,7 @@ __all__ = [
     "GreedyAgent",
     "LawnmowerAgent",
     "NBVAgent",
+    "OracleRolloutAgent",
     "RandomAgent",
     "RolloutAgent",
     "is_baseline",

@@ -29,6 +29,7 @@ import numpy as np
 from sb3_satgraph.baselines.base import Agent
 from sb3_satgraph.baselines.greedy import greedy_moves, greedy_scores, moves_towards
 from sb3_satgraph.world.futures import (
+    FutureBatch,
     FutureSimulator,
     expected_hidden_targets,
     sample_futures,
@@ -39,6 +40,11 @@ MAX_SAMPLES = 1024
 MAX_HORIZON = 10_000
 #: How the targets not yet discovered enter a future's cost.
 HIDDEN = ("expected", "sampled")
+#: Which rules propose the candidate goals (``goals > 0``).
+RULES = ("greedy", "mixed")
+#: ``rules="mixed"``: the other rules' (search weight, track weight, hop exponent); each
+#: proposes its best goal, scored ``gain / hops ** exponent``.
+MIXED_RULES = ((1.0, 1.0, 0.5), (1.0, 1.0, 0.0), (0.0, 1.0, 1.0), (1.0, 0.0, 1.0))
 
 
 class RolloutAgent(Agent):
@@ -72,6 +78,11 @@ class RolloutAgent(Agent):
         greedy; the robot takes a first step towards the best. Greedy's choice of goal
         by gain per hop is where it is myopic, and a goal commits a whole stretch of
         steps, where a single move is often undone by greedy's next choice.
+    rules : str
+        ``"greedy"``: the candidate goals are the greedy rule's best. ``"mixed"`` adds
+        the best goal of each rule of :data:`MIXED_RULES` (farther goals of larger gain,
+        the largest gain anywhere, tracking alone, searching alone), so the futures
+        choose between plans that differ, not between neighbouring nodes.
     """
 
     name = "rollout"
@@ -86,7 +97,11 @@ class RolloutAgent(Agent):
         margin: float = 0.0,
         hidden: str = "expected",
         goals: int = 0,
+        rules: str = "greedy",
     ) -> None:
+        if rules not in RULES:
+            raise ValueError(f"rules must be one of {', '.join(RULES)}, got {rules!r}")
+        self.rules = rules
         if isinstance(goals, bool) or not isinstance(goals, (int, np.integer)) or goals < 0:
             raise ValueError(f"goals must be an int >= 0 (0: score moves), got {goals!r}")
         self.goals = int(goals)
@@ -128,22 +143,7 @@ class RolloutAgent(Agent):
         """
         world, sim = self.world, self._simulator
         cfg = world.config
-        search = np.asarray(world.search_entropy)
-        sampled = self.hidden == "sampled"
-        hidden = 0.0 if sampled else expected_hidden_targets(cfg, search, world.n_discovered)
-        # Nothing random to draw (no target in the futures, a perfect sensor): one future.
-        random = world.n_discovered or (sampled and cfg.has_track) or cfg.p_detect < 1.0
-        futures = sample_futures(
-            cfg,
-            world.t,
-            world.robot,
-            search,
-            np.asarray(world.beliefs),
-            np.asarray(world.known),
-            self.samples if random else 1,
-            self.rng,
-            hidden_targets=sampled,
-        )
+        futures, hidden = self._draw_futures()
         samples = futures.size
         slots = futures.targets.shape[1]
         remaining = max(cfg.max_steps - world.t, 1)
@@ -161,6 +161,8 @@ class RolloutAgent(Agent):
             score = greedy_scores(futures, sim)[0]
             order = np.argsort(-score, kind="stable")
             candidates = order[np.isfinite(score[order])][: self.goals]
+            if self.rules == "mixed":
+                candidates = self._mixed_candidates(futures, candidates)
             if not len(candidates):
                 candidates = np.array([world.robot])
             base = int(candidates[0])
@@ -205,6 +207,49 @@ class RolloutAgent(Agent):
             total += tail * step_cost
         return candidates, total.reshape(copies, samples), base
 
+    def _mixed_candidates(self, futures: FutureBatch, candidates: np.ndarray) -> np.ndarray:
+        """``candidates`` and, after them, the best goal of each rule of
+        :data:`MIXED_RULES` that is not among them already (in the first future: every
+        future starts from the same maps and robot)."""
+        sim = self._simulator
+        first = futures.take(np.array([0]))
+        hops = sim.graph.hop_distances[first.robots[0]].astype(np.float64)
+        chosen = [int(c) for c in candidates]
+        for search_weight, track_weight, exponent in MIXED_RULES:
+            score = greedy_scores(first, sim, search_weight, track_weight)[0]
+            reachable = np.isfinite(score) & (score > 0)
+            if not reachable.any():
+                continue
+            # greedy_scores is gain / hops; this rule's is gain / hops ** exponent.
+            score = np.where(reachable, np.where(reachable, score, 0.0) * hops ** (1.0 - exponent), -np.inf)
+            best = int(np.argmax(score))
+            if best not in chosen:
+                chosen.append(best)
+        return np.array(chosen, dtype=np.int64)
+
+    def _draw_futures(self) -> tuple[FutureBatch, float]:
+        """The futures every candidate meets, and the expected number of undiscovered
+        targets that they count without drawing them (``hidden="expected"``)."""
+        world = self.world
+        cfg = world.config
+        search = np.asarray(world.search_entropy)
+        sampled = self.hidden == "sampled"
+        hidden = 0.0 if sampled else expected_hidden_targets(cfg, search, world.n_discovered)
+        # Nothing random to draw (no target in the futures, a perfect sensor): one future.
+        random = world.n_discovered or (sampled and cfg.has_track) or cfg.p_detect < 1.0
+        futures = sample_futures(
+            cfg,
+            world.t,
+            world.robot,
+            search,
+            np.asarray(world.beliefs),
+            np.asarray(world.known),
+            self.samples if random else 1,
+            self.rng,
+            hidden_targets=sampled,
+        )
+        return futures, hidden
+
     def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
         world = self.world
         if world.action_mask().sum() <= 1:
@@ -224,6 +269,39 @@ class RolloutAgent(Agent):
         # The first step towards the chosen goal, with the draw its futures made.
         robot = np.array([world.robot])
         return int(moves_towards(world.graph, robot, np.array([choice]), self._first_ties[None])[0])
+
+
+class OracleRolloutAgent(RolloutAgent):
+    """The rollout planner told where every target is now: a ceiling, not a planner.
+
+    It reads the true world (``self.env.world``: every target's node, discovered or
+    not), so its futures differ only in the targets' coming random walks and the
+    sensor's draws. What it gains over :class:`RolloutAgent` is what better beliefs
+    could give the rollout family at most: no planner of the robot's knowledge can
+    know more than it. The harness agent ``oracle-rollout`` (same options; ``hidden``
+    is ignored: every target is in every future). Never a teacher or a baseline of the
+    results; docs/benchmarks.md, "How far a teacher can go".
+    """
+
+    name = "oracle-rollout"
+
+    def _draw_futures(self) -> tuple[FutureBatch, float]:
+        world, truth = self.world, self.env.world
+        num = self.samples if (len(truth.targets) or world.config.p_detect < 1.0) else 1
+        targets = np.asarray(truth.targets, dtype=np.int64)
+        search = np.asarray(world.search_entropy)
+        return (
+            FutureBatch(
+                robots=np.full(num, world.robot, dtype=np.int64),
+                search_entropy=np.tile(search, (num, 1)),
+                beliefs=np.tile(np.asarray(world.beliefs, dtype=np.float64), (num, 1, 1)),
+                known=np.tile(np.asarray(world.known), (num, 1)),
+                targets=np.tile(targets, (num, 1)),
+                present=np.ones((num, len(targets)), dtype=bool),
+                t=int(world.t),
+            ),
+            0.0,
+        )
 
 
 def parse_options(text: str) -> dict[str, Any]:

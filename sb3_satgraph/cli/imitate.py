@@ -5,6 +5,13 @@
     satgraph-train --algo ppo --env SATGraph-SAT-v0 --conf-file ppo_finetune \\
         -i logs/imitate/sat.zip -n 200000 --seed 1
 
+A team (``--env SATGraph-Team-v0``) is labelled robot by robot with the planner's team
+plan and trained as one shared policy; ``--initial-model hetero-sat`` starts the student
+as independent play of that model, and ``--env-mixture`` mixes set-ups chunk by chunk::
+
+    satgraph-imitate --env SATGraph-Team-v0 --expert greedy --initial-model hetero-sat \
+        --env-mixture '[{"num_robots": 2}, {"num_robots": 4}]' --out logs/imitate/team.zip
+
 The env options, the policy options and ``gamma`` come from the env's entry of the zoo
 config (default: the package's ``ppo_finetune.yml``, the fine-tuning recipe), so that the
 saved model is exactly what ``satgraph-train -i`` continues. The rounds go to
@@ -91,6 +98,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy-kwargs", nargs="*", default=[], metavar="KEY:VALUE", help="policy options"
     )
     parser.add_argument(
+        "--initial-model",
+        help="start from this model (a shipped name or .zip) instead of fresh weights",
+    )
+    parser.add_argument(
+        "--env-mixture",
+        default="[]",
+        metavar="JSON",
+        help="list of env-option dicts; chunk i plays entry i mod its length (default [])",
+    )
+    parser.add_argument(
         "--workers",
         type=int,
         default=1,
@@ -130,6 +147,10 @@ def _run(
         out.parent.mkdir(parents=True, exist_ok=True)
     try:
         entry = zoo_entry(args.conf_file, args.env)
+        try:
+            mixture = json.loads(args.env_mixture)
+        except json.JSONDecodeError as error:
+            raise ValueError(f"--env-mixture is not JSON ({error}): {args.env_mixture!r}") from None
         config = ImitationConfig(
             env_id=args.env,
             expert=args.expert,
@@ -147,6 +168,8 @@ def _run(
                 **entry["policy_kwargs"],
                 **_key_values(args.policy_kwargs, "--policy-kwargs"),
             },
+            initial_model=args.initial_model,
+            env_mixture=mixture,
         )
         from sb3_satgraph.evaluation.agents import check_agent
 

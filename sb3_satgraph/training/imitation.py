@@ -86,6 +86,16 @@ class ImitationConfig:
         Options of the env (``reward_scale``, ``observation_channels``, ...).
     policy_kwargs : dict
         Options of :class:`~sb3_satgraph.policies.SATGraphPolicy`.
+    initial_model : str, optional
+        The student before round 0: a shipped model's name (``hetero-sat``) or a
+        ``.zip``, instead of fresh weights (its own network options are used, not
+        ``policy_kwargs``). A single-robot model on the team env starts as independent
+        play (:func:`~sb3_satgraph.training.team.team_model_from_single`).
+    env_mixture : list of dict
+        Chunk ``i`` of every round plays ``env_kwargs`` updated by
+        ``env_mixture[i % len(env_mixture)]`` (e.g. team sizes, obstacles), so one
+        dataset covers several set-ups; they must share the observation's padding.
+        Empty: every chunk plays ``env_kwargs``.
     """
 
     env_id: str
@@ -103,8 +113,25 @@ class ImitationConfig:
     seed: int = 0
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    initial_model: str | None = None
+    env_mixture: list[dict[str, Any]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        if self.initial_model is not None and (
+            not isinstance(self.initial_model, str) or not self.initial_model
+        ):
+            raise ValueError(
+                "initial_model must be a shipped model's name or a .zip path, got "
+                f"{self.initial_model!r}"
+            )
+        if not isinstance(self.env_mixture, (list, tuple)) or not all(
+            isinstance(entry, dict) for entry in self.env_mixture
+        ):
+            raise ValueError(
+                "env_mixture must be a list of dicts of env options (one per chunk, "
+                f"cycled), got {self.env_mixture!r}"
+            )
+        self.env_mixture = [dict(entry) for entry in self.env_mixture]
         positive = ("rounds", "steps_per_round", "n_envs", "epochs", "batch_size")
         for name in positive:
             value = getattr(self, name)
@@ -125,20 +152,51 @@ class ImitationConfig:
         return json.loads(json.dumps(asdict(self), default=list))
 
 
-def make_env(config: ImitationConfig) -> gym.Env:
-    """One env of the run (the unwrapped ``SATGraphEnv``: teachers read its world)."""
+def chunk_env_kwargs(config: ImitationConfig, chunk: int = 0) -> dict[str, Any]:
+    """The env options of chunk ``chunk`` (``env_kwargs`` and its ``env_mixture`` entry)."""
+    mixture = config.env_mixture
+    return {**config.env_kwargs, **(mixture[chunk % len(mixture)] if mixture else {})}
+
+
+def make_env(config: ImitationConfig, chunk: int = 0) -> gym.Env:
+    """The env of chunk ``chunk`` of the run, unwrapped (teachers read its world): a
+    ``SATGraphEnv``, or a ``TeamJointEnv`` for ``SATGraph-Team-v0``."""
     import sb3_satgraph  # noqa: F401  (registers the ids)
 
-    return gym.make(config.env_id, **config.env_kwargs).unwrapped
+    return gym.make(config.env_id, **chunk_env_kwargs(config, chunk)).unwrapped
+
+
+def _is_team(env: gym.Env) -> bool:
+    from sb3_satgraph.envs.team import TeamJointEnv
+
+    return isinstance(env, TeamJointEnv)
 
 
 def make_student(config: ImitationConfig, env: gym.Env, **ppo_kwargs: Any):
-    """A fresh PPO model with the graph policy, ready to be fitted and fine-tuned."""
+    """The student before round 0, ready to be fitted and fine-tuned: a fresh PPO model of
+    the graph policy, or ``config.initial_model``. On a team env it is built on a
+    :class:`~sb3_satgraph.envs.vec_env.TeamVecEnv` (one slot per robot)."""
     from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
 
+    from sb3_satgraph.envs.vec_env import TeamVecEnv
     from sb3_satgraph.policies import SATGraphPolicy
     from sb3_satgraph.training.buffers import GraphRolloutBuffer
 
+    if config.initial_model is not None:
+        if ppo_kwargs:
+            raise ValueError(
+                "ppo_kwargs cannot be given with initial_model (the model keeps its own)"
+            )
+        return _initial_student(config, env)
+    if _is_team(env):
+        env = make_vec_env(
+            config.env_id,
+            n_envs=1,
+            seed=config.seed,
+            env_kwargs=chunk_env_kwargs(config),
+            vec_env_cls=TeamVecEnv,
+        )
     return PPO(
         SATGraphPolicy,
         env,
@@ -148,6 +206,40 @@ def make_student(config: ImitationConfig, env: gym.Env, **ppo_kwargs: Any):
         device="cpu",
         **{"rollout_buffer_class": GraphRolloutBuffer, **ppo_kwargs},
     )
+
+
+def _initial_student(config: ImitationConfig, env: gym.Env):
+    """``config.initial_model`` loaded to be trained (a single-robot model on a team env
+    widened to independent play), refused if it reads other channels than the env."""
+    from stable_baselines3 import PPO
+
+    from sb3_satgraph.pretrained import model_path
+    from sb3_satgraph.safe_load import load_for_training
+    from sb3_satgraph.training.team import team_model_from_single
+
+    spec = config.initial_model
+    path = Path(spec) if spec.endswith(".zip") else model_path(spec)
+    if not path.is_file():
+        raise ValueError(f"initial_model {spec!r}: no such file")
+    model = load_for_training(PPO, path, device="cpu")
+    extractor = model.policy.features_extractor_kwargs
+    channels = tuple(extractor.get("observation_channels", ()))
+    wanted = tuple(chunk_env_kwargs(config).get("observation_channels", ()))
+    if channels != wanted:
+        raise ValueError(
+            f"initial_model {spec!r} reads observation_channels {list(channels)}, but the "
+            f"env's are {list(wanted)}; set env_kwargs' observation_channels to the model's"
+        )
+    if _is_team(env) and not extractor.get("team_column"):
+        extra = {
+            key: value
+            for key, value in chunk_env_kwargs(config).items()
+            if key not in ("num_robots", "observation_channels")
+        }
+        model = team_model_from_single(model, env.num_robots, config.seed, extra)
+    elif not _is_team(env) and extractor.get("team_column"):
+        raise ValueError(f"initial_model {spec!r} is a team model; the env {config.env_id} is not")
+    return model
 
 
 def _round_seed(config: ImitationConfig, round_index: int, stream: int) -> np.random.SeedSequence:
@@ -221,6 +313,11 @@ def collect_chunk(
         try:
             while len(states["action"]) < target:
                 seed = next(episode_seeds)
+                if _is_team(env):
+                    _label_team_episode(
+                        env, teacher, model, seed, rng, beta, config.gamma, states, graphs, on_step
+                    )
+                    continue
                 obs, info = env.reset(seed=seed)
                 teacher.reset(env, seed)
                 graph = len(graphs["node_mask"])
@@ -247,6 +344,62 @@ def collect_chunk(
         finally:
             th.set_num_threads(threads)
     return _chunk_data(states, graphs)
+
+
+def _label_team_episode(
+    env: gym.Env,
+    teacher: Any,
+    model: Any,
+    seed: int,
+    rng: np.random.Generator,
+    beta: float,
+    gamma: float,
+    states: dict[str, list],
+    graphs: dict[str, list],
+    on_step: Callable[[int], None] | None,
+) -> None:
+    """One team episode of :func:`collect_chunk`: every robot's state labelled with the
+    move the teacher plans for it (in robot order, as the harness plays a team).
+
+    The coin flip is per step: the teacher moves the whole team with probability
+    ``beta``, else every robot samples from the student. Each robot's states go in as
+    its own, with the team's discounted return.
+    """
+    team = env.team
+    observations, infos = team.reset(seed=seed)
+    teacher.reset(team, seed)
+    agents = team.possible_agents
+    graph = len(graphs["node_mask"])
+    for key in _GRAPH_KEYS:
+        graphs[key].append(observations[agents[0]][key])
+    robots: list[dict[str, list]] = [
+        {key: [] for key in ("x", "neighbors", "action_mask", "robot", "action")} for _ in agents
+    ]
+    rewards: list[float] = []
+    done = False
+    while not done:
+        per_robot = [observations[agent] for agent in agents]
+        labels = np.asarray(teacher.act_team(per_robot, [infos[agent] for agent in agents]))
+        moves = labels
+        if rng.random() >= beta:
+            moves = np.asarray(model.policy.predict_graph(_stack(per_robot), deterministic=False))
+        for record, obs, label in zip(robots, per_robot, labels.tolist(), strict=True):
+            for key in ("x", "neighbors", "action_mask", "robot"):
+                record[key].append(obs[key])
+            record["action"].append(int(label))
+        observations, team_rewards, terminations, truncations, infos = team.step(
+            dict(zip(agents, moves.tolist(), strict=True))
+        )
+        rewards.append(float(team_rewards[agents[0]]))
+        done = terminations[agents[0]] or truncations[agents[0]]
+        if on_step is not None:
+            on_step(len(agents))
+    returns = _discounted(rewards, gamma)
+    for record in robots:
+        for key, values in record.items():
+            states[key].extend(values)
+        states["graph"].extend([graph] * len(rewards))
+        states["return"].extend(returns)
 
 
 def _episode_seeds(config: ImitationConfig, round_index: int, chunk: int) -> Iterator[int]:
@@ -404,7 +557,7 @@ def _collect_chunk_in_worker(
 ) -> dict[str, np.ndarray]:
     """:func:`collect_chunk` in a worker process, on a student rebuilt from ``weights``."""
     config = ImitationConfig(**config_json)
-    env = make_env(config)
+    env = make_env(config, chunk)
     model = make_student(config, env)
     model.policy.load_state_dict(weights)
     return collect_chunk(model, config, round_index, chunk, env)
@@ -590,6 +743,9 @@ def _check_config(config: ImitationConfig, work_dir: Path) -> None:
     current = config.to_json()
     if saved_path.is_file():
         saved = json.loads(saved_path.read_text())
+        # A config written before an option existed had that option's default.
+        defaults = ImitationConfig(env_id=config.env_id, expert=config.expert).to_json()
+        saved = {**defaults, **saved}
         # More rounds than a finished run is a continuation, not a different run.
         differ = sorted(k for k in current if k != "rounds" and saved.get(k) != current[k])
         if differ:
@@ -600,6 +756,22 @@ def _check_config(config: ImitationConfig, work_dir: Path) -> None:
             )
     work_dir.mkdir(parents=True, exist_ok=True)
     saved_path.write_text(json.dumps(current, indent=2) + "\n")
+
+
+def _check_envs(config: ImitationConfig, envs: list[gym.Env]) -> None:
+    """The chunks' envs must give observations of one layout (one dataset holds them)."""
+    def layout(env: gym.Env) -> dict[str, tuple[int, ...]]:
+        space = env.robot_observation_space if _is_team(env) else env.observation_space
+        return {key: box.shape for key, box in space.spaces.items()}
+
+    first = layout(envs[0])
+    for i, env in enumerate(envs[1:], start=1):
+        if layout(env) != first:
+            raise ValueError(
+                f"env_mixture: chunk {i}'s env ({chunk_env_kwargs(config, i)}) has "
+                f"observation shapes {layout(env)}, chunk 0's {first}; the set-ups of one "
+                "run must share max_nodes, max_edges and the observation channels"
+            )
 
 
 def imitate(
@@ -639,7 +811,8 @@ def imitate(
     work_dir = Path(work_dir)
     _check_config(config, work_dir)
     th.manual_seed(config.seed)
-    envs = [make_env(config) for _ in range(config.n_envs)]
+    envs = [make_env(config, i) for i in range(config.n_envs)]
+    _check_envs(config, envs)
     done_rounds = [k for k in range(config.rounds) if (work_dir / f"student-{k}.zip").is_file()]
     first = max(done_rounds) + 1 if done_rounds else 0
     if first:
