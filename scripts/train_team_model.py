@@ -47,7 +47,7 @@ TEAM_MIXTURE = [
     {"num_robots": 2, "obstacles": "cluttered"},
 ]
 #: Options of every chunk of the imitation recipe besides the zoo config's.
-TEAM_IMITATION_ENV = {"grid_size": 21, "num_targets": (10, 20), "max_steps": 500}
+TEAM_IMITATION_ENV = {"grid_size": 21, "num_targets": (10, 20), "max_steps": 2000}
 
 
 def main() -> None:
@@ -58,9 +58,9 @@ def main() -> None:
         "--recipe", choices=("team-imitation", "team-warm-start"), default="team-warm-start"
     )
     parser.add_argument("--steps", type=int, default=0, help="robot steps of PPO")
-    parser.add_argument("--rounds", type=int, default=5, help="imitation rounds")
+    parser.add_argument("--rounds", type=int, default=4, help="imitation rounds")
     parser.add_argument("--steps-per-round", type=int, default=24000, help="imitation states")
-    parser.add_argument("--imitation-epochs", type=int, default=3, help="passes per round")
+    parser.add_argument("--imitation-epochs", type=int, default=2, help="passes per round")
     parser.add_argument("--imitation-lr", type=float, default=5e-4, help="imitation step size")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--save-freq", type=int, default=8000, help="team steps")

@@ -320,7 +320,10 @@ def test_rollout_goals_option_is_checked():
 def test_only_the_rollout_planner_refuses_teams():
     from sb3_satgraph.baselines import BASELINES
 
-    assert [name for name in BASELINES if not BASELINES[name]().plans_teams] == ["rollout", "oracle-rollout"]
+    assert [name for name in BASELINES if not BASELINES[name]().plans_teams] == [
+        "rollout",
+        "oracle-rollout",
+    ]
 
 
 def test_the_oracle_rollout_plays_futures_of_the_true_targets():

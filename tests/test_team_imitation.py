@@ -138,7 +138,9 @@ def test_a_single_robot_initial_model_starts_as_independent_play(single_model):
 
 def test_a_team_run_resumes_and_continues(single_model, tmp_path):
     _, path = single_model
-    config = _team_config(initial_model=str(path), env_mixture=[{"num_robots": 2}, {"num_robots": 3}])
+    config = _team_config(
+        initial_model=str(path), env_mixture=[{"num_robots": 2}, {"num_robots": 3}]
+    )
     first = imitate(config, tmp_path / "run", progress=False)
     more = ImitationConfig(**{**config.to_json(), "rounds": 2})
     second = imitate(more, tmp_path / "run", progress=False)

@@ -221,7 +221,9 @@ class RolloutAgent(Agent):
             if not reachable.any():
                 continue
             # greedy_scores is gain / hops; this rule's is gain / hops ** exponent.
-            score = np.where(reachable, np.where(reachable, score, 0.0) * hops ** (1.0 - exponent), -np.inf)
+            score = np.where(
+                reachable, np.where(reachable, score, 0.0) * hops ** (1.0 - exponent), -np.inf
+            )
             best = int(np.argmax(score))
             if best not in chosen:
                 chosen.append(best)

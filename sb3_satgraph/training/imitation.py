@@ -760,6 +760,7 @@ def _check_config(config: ImitationConfig, work_dir: Path) -> None:
 
 def _check_envs(config: ImitationConfig, envs: list[gym.Env]) -> None:
     """The chunks' envs must give observations of one layout (one dataset holds them)."""
+
     def layout(env: gym.Env) -> dict[str, tuple[int, ...]]:
         space = env.robot_observation_space if _is_team(env) else env.observation_space
         return {key: box.shape for key, box in space.spaces.items()}
