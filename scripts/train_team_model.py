@@ -1,18 +1,22 @@
-"""Train (or resume) the shipped team model and export it into sb3_satgraph/models/.
+"""Train (or resume) a team model and export it into sb3_satgraph/models/.
 
-    python scripts/train_team_model.py --recipe team-imitation --from hetero-sat --seed 1
     python scripts/train_team_model.py --from hetero-sat --num-robots 2 --steps 120000
+    python scripts/train_team_model.py --recipe team-imitation --expert greedy \
+        --from hetero-sat --seed 1 --variant imitation
 
-Recipe ``team-imitation`` (the shipped one): ``satgraph-imitate`` on ``SATGraph-Team-v0``
-from the greedy team planner, the student starting as independent play of ``--from``,
-its chunks mixing 2 and 4 robots on 21x21 empty and cluttered maps with 10-20 targets
+Recipe ``team-imitation`` (measured, not shipped: docs/benchmarks.md, "Teams"):
+``satgraph-imitate`` on ``SATGraph-Team-v0`` from the team planner ``--expert``, the
+student starting as independent play of ``--from``, its chunks mixing 2 and 4 robots on
+21x21 empty and cluttered maps with 10-20 targets and ``--max-steps`` steps
 (:data:`TEAM_MIXTURE`, the regime of the ``team-21`` scenario), rounds kept in
 ``logs/pretrained/<name>/imitate/`` and resumed when run again; ``--steps`` > 0 adds PPO
-fine-tuning from the cloned model.
+fine-tuning from the cloned model. Use a ``--variant`` so that the shipped
+``<from>-team.zip`` is not replaced.
 
-Recipe ``team-warm-start``: the team model starts as independent play of the shipped
-single-robot model ``--from`` (``sb3_satgraph.training.team.team_model_from_single``: the
-same network with a zero weight on the team column), then ``--steps`` robot steps of PPO
+Recipe ``team-warm-start`` (the shipped ``hetero-sat-team``): the team model starts as
+independent play of the shipped single-robot model ``--from``
+(``sb3_satgraph.training.team.team_model_from_single``: the same network with a zero
+weight on the team column), then ``--steps`` robot steps of PPO
 fine-tuning on ``SATGraph-Team-v0`` with ``zoo_configs/ppo_finetune.yml``
 (``satgraph-train -i``), checkpointed into ``logs/pretrained/<name>/`` and resumed from
 the newest checkpoint when run again. Writes ``sb3_satgraph/models/<from>-team.zip`` and
@@ -47,7 +51,7 @@ TEAM_MIXTURE = [
     {"num_robots": 2, "obstacles": "cluttered"},
 ]
 #: Options of every chunk of the imitation recipe besides the zoo config's.
-TEAM_IMITATION_ENV = {"grid_size": 21, "num_targets": (10, 20), "max_steps": 2000}
+TEAM_IMITATION_ENV = {"grid_size": 21, "num_targets": (10, 20), "max_steps": 500}
 
 
 def main() -> None:
@@ -58,9 +62,13 @@ def main() -> None:
         "--recipe", choices=("team-imitation", "team-warm-start"), default="team-warm-start"
     )
     parser.add_argument("--steps", type=int, default=0, help="robot steps of PPO")
-    parser.add_argument("--rounds", type=int, default=4, help="imitation rounds")
+    parser.add_argument("--expert", default="greedy", help="teacher of team-imitation")
+    parser.add_argument(
+        "--max-steps", type=int, default=500, help="team-imitation episode length (500)"
+    )
+    parser.add_argument("--rounds", type=int, default=5, help="imitation rounds")
     parser.add_argument("--steps-per-round", type=int, default=24000, help="imitation states")
-    parser.add_argument("--imitation-epochs", type=int, default=2, help="passes per round")
+    parser.add_argument("--imitation-epochs", type=int, default=3, help="passes per round")
     parser.add_argument("--imitation-lr", type=float, default=5e-4, help="imitation step size")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--save-freq", type=int, default=8000, help="team steps")
@@ -75,16 +83,17 @@ def main() -> None:
     imitation: dict = {}
     if args.recipe == "team-imitation":
         initial = log_root / "imitated.zip"
+        imitation_env = {**TEAM_IMITATION_ENV, "max_steps": args.max_steps}
         command = [
             str(Path(sys.executable).with_name("satgraph-imitate")),
-            *("--env", ENV_ID, "--expert", "greedy", "--initial-model", args.single),
+            *("--env", ENV_ID, "--expert", args.expert, "--initial-model", args.single),
             *("--rounds", str(args.rounds), "--steps-per-round", str(args.steps_per_round)),
             *("--epochs", str(args.imitation_epochs), "--lr", str(args.imitation_lr)),
             *("--seed", str(args.seed), "--out", str(initial)),
             *("--work-dir", str(log_root / "imitate"), "--no-progress"),
             *("--env-mixture", json.dumps(TEAM_MIXTURE)),
             "--env-kwargs",
-            *(f"{key}:{value!r}" for key, value in TEAM_IMITATION_ENV.items()),
+            *(f"{key}:{value!r}" for key, value in imitation_env.items()),
             *(f"{key}:{value!r}" for key, value in env_kwargs.items() if key != "num_robots"),
         ]
         if not initial.is_file():
@@ -92,9 +101,9 @@ def main() -> None:
         summary = json.loads((log_root / "imitate" / "summary.json").read_text())
         last = summary["rounds"][-1]
         imitation = {
-            "teacher": "greedy",
+            "teacher": args.expert,
             "env_mixture": TEAM_MIXTURE,
-            "env_kwargs": TEAM_IMITATION_ENV,
+            "env_kwargs": imitation_env,
             "rounds": len(summary["rounds"]),
             "labelled_states": last["dataset"],
             "cross_entropy": round(last["cross_entropy_after"], 4),

@@ -750,3 +750,26 @@ def test_team_21_runs_on_a_tiny_override_and_reports_the_team(tmp_path, capsys):
     plots = {path.name for path in (out / "plots").iterdir()}
     for name in ("jbar_vs_robots", "entropy_decrease_vs_robots", "all_discovered_vs_robots"):
         assert {f"{name}_obstacles-{o}.png" for o in ("empty", "cluttered")} <= plots
+
+
+def test_positions_greedy_plans_each_robot_as_if_the_others_views_were_seen():
+    # Robot 1 stands on the east goal: its view there is what robot 0 counts as seen, so
+    # robot 0 always heads west, whatever its coin; goal claims (robot 1 plans after it)
+    # let robot 0 pick either side.
+    west, east = (4, 1), (4, 7)
+    env = _blank_search(2)
+    world = env.world
+    world.robots[:] = [_cell_node(world, 4, 4), _cell_node(world, *east)]
+    world.search_entropy[:] = 0.0
+    world.search_entropy[[_cell_node(world, *west), _cell_node(world, *east)]] = 1.0
+    chosen = {"positions": set(), "goals": set()}
+    for claims in chosen:
+        for seed in range(16):
+            agent = GreedyAgent(claims=claims)
+            agent.reset(env, seed)
+            agent.act_team([{}, {}], [{}, {}])
+            chosen[claims].add("west" if world.graph.cells[agent.plans[0], 1] < 4 else "east")
+    assert chosen["positions"] == {"west"}
+    assert chosen["goals"] == {"west", "east"}
+    with pytest.raises(ValueError, match="claims"):
+        GreedyAgent(claims="plans")

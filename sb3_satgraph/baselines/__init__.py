@@ -11,6 +11,7 @@ BASELINES = {
     "random": RandomAgent,
     "lawnmower": LawnmowerAgent,
     "greedy": GreedyAgent,
+    "greedy-positions": lambda: GreedyAgent(claims="positions"),
     "nbv1": lambda: NBVAgent(hops=3, horizon=1),
     "nbv3": lambda: NBVAgent(hops=3, horizon=3),
     # The thesis's "search prioritized" NBV variant (section 5.6.2).

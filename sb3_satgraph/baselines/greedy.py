@@ -36,13 +36,24 @@ class GreedyAgent(Agent):
 
     name = "greedy"
 
-    def __init__(self, search_weight: float = 1.0, track_weight: float = 1.0) -> None:
+    def __init__(
+        self, search_weight: float = 1.0, track_weight: float = 1.0, claims: str = "goals"
+    ) -> None:
+        if claims not in ("goals", "positions"):
+            raise ValueError(f"claims must be 'goals' or 'positions', got {claims!r}")
         self.search_weight = search_weight
         self.track_weight = track_weight
+        self.claims = claims
 
     def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
         world = self.world
-        goals = [goal for goal in self._earlier_plans() if goal is not None]
+        if self.claims == "positions":
+            # What every other robot sees from where it stands: a rule of what each
+            # robot's own observation shows (where the others are), not of their plans.
+            others = np.delete(np.asarray(world.robots), self.robot_index)
+            goals = [int(node) for node in others]
+        else:
+            goals = [goal for goal in self._earlier_plans() if goal is not None]
         gains = self._gains(goals)
         hops = world.graph.hop_distances[world.robot].astype(np.float64)
         reachable = np.flatnonzero(hops > 0)

@@ -89,7 +89,7 @@ class RobotKnowledge:
 
     @property
     def robots(self) -> np.ndarray:
-        """``(R,)`` node of every robot of the team, in robot order (``robots[0] == robot``)."""
+        """``(R,)`` node of every robot of the team, in robot order (``robots[index] == robot``)."""
         return _read_only(self._world.robots)
 
     # --------------------------------------------------------------- what it knows
