@@ -78,29 +78,7 @@ class GreedyAgent(Agent):
     def _gains(self, seen_goals: list[int]) -> np.ndarray:
         """The viewpoint gains now, or as if the views of ``seen_goals`` had been seen
         with nothing detected (in that order)."""
-        world = self.world
-        if not seen_goals:
-            return viewpoint_gains(world, self.search_weight, self.track_weight)
-        cfg = world.config
-        fov = world.fov_matrix
-        search = world.search_entropy.copy()
-        beliefs, known = world.beliefs, world.known
-        nothing = np.full(len(known), -1, dtype=np.int64)
-        for goal in seen_goals:
-            view = fov.indices[fov.indptr[goal] : fov.indptr[goal + 1]]
-            search[view] = 0.0
-            if known.any():
-                beliefs = model.update_beliefs(beliefs, known, view, nothing, cfg.p_detect)
-        rows = np.flatnonzero(known)
-        return model.viewpoint_gains(
-            fov,
-            search if cfg.has_search else None,
-            beliefs[rows] if cfg.has_track else None,
-            None,
-            cfg.p_detect,
-            self.search_weight,
-            self.track_weight,
-        )
+        return self.world.viewpoint_gains_after(seen_goals, self.search_weight, self.track_weight)
 
 
 def greedy_scores(

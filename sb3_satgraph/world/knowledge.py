@@ -7,6 +7,7 @@ planner can peek at the ground truth or change the world it plans in.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -155,6 +156,13 @@ class RobotKnowledge:
         See :meth:`SearchTrackWorld.viewpoint_gains`; it reads only the robot's knowledge.
         """
         return _read_only(self._world.viewpoint_gains(w_search, w_track))
+
+    def viewpoint_gains_after(
+        self, seen: Sequence[int], w_search: float = 1.0, w_track: float = 1.0
+    ) -> np.ndarray:
+        """:meth:`viewpoint_gains` as if the views from ``seen`` had been sensed with
+        nothing detected (:meth:`SearchTrackWorld.viewpoint_gains_after`)."""
+        return _read_only(self._world.viewpoint_gains_after(seen, w_search, w_track))
 
     def target_xi(self) -> np.ndarray:
         """``(N,)`` summed entropy of the beliefs with support at each node (eq. 4.2)."""

@@ -376,6 +376,38 @@ class SearchTrackWorld:
         self._gain_cache[key] = gain
         return gain.copy()
 
+    def viewpoint_gains_after(
+        self, seen: Sequence[int], w_search: float = 1.0, w_track: float = 1.0
+    ) -> np.ndarray:
+        """``(N,)`` :meth:`viewpoint_gains` as if the views from the nodes ``seen`` had
+        been sensed first, in that order, with nothing detected (the search map zeroed
+        there, each discovered target's belief conditioned on a miss there, with the
+        world model's own update). The world is not changed. Team greedy scores robot i
+        with the goals of the robots before it; ``team_aware_channels`` with the other
+        robots' nodes."""
+        if not len(seen):
+            return self.viewpoint_gains(w_search, w_track)
+        cfg = self.config
+        fov = self.fov_matrix
+        search = self.search_entropy.copy()
+        beliefs, known = self.beliefs, self.known
+        nothing = np.full(len(known), -1, dtype=np.int64)
+        for node in seen:
+            view = fov.indices[fov.indptr[node] : fov.indptr[node + 1]]
+            search[view] = 0.0
+            if known.any():
+                beliefs = model.update_beliefs(beliefs, known, view, nothing, cfg.p_detect)
+        rows = np.flatnonzero(known)
+        return model.viewpoint_gains(
+            fov,
+            search if cfg.has_search else None,
+            beliefs[rows] if cfg.has_track else None,
+            None,
+            cfg.p_detect,
+            w_search,
+            w_track,
+        )
+
     def target_xi(self) -> np.ndarray:
         """``xi_k = sum_j H(B_j) [p_jk > 0]`` over discovered targets (thesis eq. 4.2)."""
         if self._xi is None:
