@@ -66,6 +66,11 @@ def main() -> None:
     parser.add_argument(
         "--max-steps", type=int, default=500, help="team-imitation episode length (500)"
     )
+    parser.add_argument(
+        "--team-aware-channels",
+        action="store_true",
+        help="team-imitation: each robot's gain channels count the others' views as seen",
+    )
     parser.add_argument("--rounds", type=int, default=5, help="imitation rounds")
     parser.add_argument("--steps-per-round", type=int, default=24000, help="imitation states")
     parser.add_argument("--imitation-epochs", type=int, default=3, help="passes per round")
@@ -84,6 +89,8 @@ def main() -> None:
     if args.recipe == "team-imitation":
         initial = log_root / "imitated.zip"
         imitation_env = {**TEAM_IMITATION_ENV, "max_steps": args.max_steps}
+        if args.team_aware_channels:
+            imitation_env["team_aware_channels"] = True
         command = [
             str(Path(sys.executable).with_name("satgraph-imitate")),
             *("--env", ENV_ID, "--expert", args.expert, "--initial-model", args.single),

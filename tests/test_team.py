@@ -773,3 +773,48 @@ def test_positions_greedy_plans_each_robot_as_if_the_others_views_were_seen():
     assert chosen["goals"] == {"west", "east"}
     with pytest.raises(ValueError, match="claims"):
         GreedyAgent(claims="plans")
+
+
+def test_team_aware_channels_count_the_other_robots_views_as_seen():
+    from sb3_satgraph.envs.observation import reach_gains
+
+    channels = ["belief_mass", "view_gain", "reach_gain"]
+    options = dict(num_robots=3, task="sat", grid_size=9, num_targets=6, max_steps=40)
+    aware = SATGraphTeamEnv(observation_channels=channels, team_aware_channels=True, **options)
+    plain = SATGraphTeamEnv(observation_channels=channels, **options)
+    seen, _ = aware.reset(seed=4)
+    shared, _ = plain.reset(seed=4)
+    differed = False
+    for _ in range(40):
+        world = aware.world
+        n = world.graph.num_nodes
+        layout = aware._builder._reach_discount
+        for i, agent in enumerate(aware.possible_agents):
+            others = [int(node) for node in np.delete(world.robots, i)]
+            gains = np.maximum(world.viewpoint_gains_after(others), 0.0)
+            x, y = seen[agent]["x"], shared[agent]["x"]
+            np.testing.assert_allclose(x[:n, 8], gains, rtol=1e-6, atol=1e-6)
+            np.testing.assert_allclose(x[:n, 9], reach_gains(layout, gains), rtol=1e-6, atol=1e-6)
+            np.testing.assert_array_equal(x[:, :8], y[:, :8])  # every other column as before
+            differed |= not np.allclose(x[:, 8:], y[:, 8:])
+        moves = {a: int(np.flatnonzero(shared[a]["action_mask"])[-1]) for a in plain.agents}
+        seen, *_ = aware.step(moves)
+        shared, *_ = plain.step(moves)
+        if not plain.agents:
+            break
+    assert differed  # a target some robot watched was left out of another's gains
+
+
+def test_gains_after_views_zero_the_search_there_and_leave_the_world_alone():
+    env = _blank_search(1)
+    world = env.world
+    world.search_entropy[:] = 1.0
+    before = world.search_entropy.copy()
+    node = _cell_node(world, 4, 4)
+    np.testing.assert_array_equal(world.viewpoint_gains_after([]), world.viewpoint_gains())
+    gains = world.viewpoint_gains_after([node])
+    assert gains[node] == 0.0  # its whole view counts as seen
+    assert gains.max() > 0.0
+    np.testing.assert_array_equal(world.search_entropy, before)
+    with pytest.raises(ValueError, match="team_aware_channels"):
+        SATGraphTeamEnv(num_robots=2, team_aware_channels="yes")

@@ -366,6 +366,12 @@ class ObservationBuilder:
         the team column).
     team_column : bool
         Add :data:`TEAM_FEATURE` (:func:`has_team_column`: for a team of R > 1 robots).
+    team_aware_channels : bool
+        In a team, each robot's ``view_gain`` and ``reach_gain`` are the gains as if the
+        views from the other robots' nodes had been seen with nothing detected
+        (:meth:`~sb3_satgraph.world.world.SearchTrackWorld.viewpoint_gains_after`, the
+        rule of the ``greedy-positions`` planner); otherwise the team's gains, the same
+        for every robot.
     """
 
     def __init__(
@@ -375,7 +381,9 @@ class ObservationBuilder:
         position_scale: float,
         channels: tuple[str, ...] = (),
         team_column: bool = False,
+        team_aware_channels: bool = False,
     ) -> None:
+        self.team_aware_channels = bool(team_aware_channels)
         self.max_nodes = max_nodes
         self.max_edges = max_edges
         self.position_scale = position_scale
@@ -432,6 +440,11 @@ class ObservationBuilder:
     def _robot_view(self, world: SearchTrackWorld, x: np.ndarray, index: int) -> dict:
         """Fill robot ``index``'s own columns of ``x`` (modified) and wrap the dict."""
         n, robot = self._n, int(world.robots[index])
+        if self.team_aware_channels and len(world.robots) > 1:
+            cfg = world.config
+            others = [int(node) for node in np.delete(world.robots, index)]
+            gains = world.viewpoint_gains_after(others, cfg.w_search, cfg.w_track)
+            self._fill_gains(x[:n], np.maximum(gains, 0.0))
         x[robot, IS_ROBOT] = 1.0
         x[:n, DX : DY + 1] = self._positions - self._positions[robot]
         if self.team_column:
@@ -450,18 +463,21 @@ class ObservationBuilder:
 
     def _fill_channels(self, world: SearchTrackWorld, x: np.ndarray) -> None:
         cfg = world.config
-        gains = None
         for column, name in enumerate(self.channels, start=self._first_channel):
             if name == "belief_mass":
                 x[:, column] = world.beliefs.sum(axis=0)  # undiscovered rows are 0
-                continue
-            if gains is None:
-                # Where a view holds none of a belief, the gain is 0 up to round-off
-                # (-1e-16): clipped, so the observation stays inside its space.
-                gains = np.maximum(world.viewpoint_gains(cfg.w_search, cfg.w_track), 0.0)
+        if {"view_gain", "reach_gain"} & set(self.channels):
+            # Where a view holds none of a belief, the gain is 0 up to round-off
+            # (-1e-16): clipped, so the observation stays inside its space.
+            gains = world.viewpoint_gains(cfg.w_search, cfg.w_track)
+            self._fill_gains(x, np.maximum(gains, 0.0))
+
+    def _fill_gains(self, x: np.ndarray, gains: np.ndarray) -> None:
+        """The ``view_gain`` and ``reach_gain`` columns of ``x`` from ``gains``."""
+        for column, name in enumerate(self.channels, start=self._first_channel):
             if name == "view_gain":
                 x[:, column] = gains
-            else:
+            elif name == "reach_gain":
                 x[:, column] = reach_gains(self._reach_discount, gains)
 
 

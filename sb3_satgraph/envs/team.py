@@ -62,6 +62,10 @@ class SATGraphTeamEnv(ParallelEnv):
         ``"rgb_array"``: every robot, its recent trail and the team's field of view.
     max_nodes, max_edges, render_cell_pixels, observation_channels, **world_options
         As for :class:`~sb3_satgraph.envs.SATGraphEnv`.
+    team_aware_channels : bool
+        Each robot's ``view_gain`` / ``reach_gain`` channels count the views from the
+        other robots' nodes as seen (:class:`~sb3_satgraph.envs.observation.
+        ObservationBuilder`); default: the team's gains, the same for every robot.
 
     Notes
     -----
@@ -100,8 +104,13 @@ class SATGraphTeamEnv(ParallelEnv):
         render_mode: str | None = None,
         render_cell_pixels: int = 24,
         observation_channels: Any = (),
+        team_aware_channels: bool = False,
         **world_options: Any,
     ) -> None:
+        if not isinstance(team_aware_channels, (bool, np.bool_)):
+            raise ValueError(
+                f"team_aware_channels must be True or False, got {team_aware_channels!r}"
+            )
         options = resolve_env_options(
             world_options,
             max_nodes=max_nodes,
@@ -127,6 +136,7 @@ class SATGraphTeamEnv(ParallelEnv):
             self.config.position_scale,
             self.observation_channels,
             team_column,
+            team_aware_channels=bool(team_aware_channels),
         )
         # One observation space object for all agents (its padded bounds can be large);
         # one action space per agent, so that each can be seeded on its own.
