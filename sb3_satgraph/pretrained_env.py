@@ -64,7 +64,8 @@ def pretrained_env_kwargs(name: str | os.PathLike[str]) -> tuple[str, dict[str, 
     -------
     tuple of (str, dict)
         The registered env id and its keyword options: ``observation_channels``, and
-        ``num_robots`` or the reward weights where the model records them.
+        ``num_robots``, ``team_aware_channels`` or the reward weights where the model
+        records them.
 
     Raises
     ------
@@ -81,6 +82,8 @@ def pretrained_env_kwargs(name: str | os.PathLike[str]) -> tuple[str, dict[str, 
     kwargs: dict[str, Any] = {"observation_channels": list(channels)}
     if "num_robots" in meta:
         kwargs["num_robots"] = int(meta["num_robots"])
+    if policy.get("team_aware_channels"):
+        kwargs["team_aware_channels"] = True
     for key in _REWARD_WEIGHTS:
         # Only weights other than the env's default of 1: the thesis's models record 1.
         if meta.get(key, 1.0) != 1.0:

@@ -217,3 +217,50 @@ def test_cli_rejects_a_mixture_that_is_not_json(tmp_path, capsys):
     assert raised.value.code == 2
     error = capsys.readouterr().err.strip()
     assert error.startswith("satgraph-imitate: error: --env-mixture is not JSON"), error
+
+
+def test_a_team_aware_student_records_its_channels_for_the_harness(single_model, tmp_path):
+    from sb3_satgraph.evaluation.recorder import make_env as make_eval_env
+    from sb3_satgraph.pretrained_env import pretrained_env_kwargs
+
+    _, path = single_model
+    aware_env = {**ENV, "num_robots": 2, "team_aware_channels": True}
+    for initial in (str(path), None):
+        config = _team_config(initial_model=initial, env_kwargs=aware_env)
+        student = make_student(config, make_env(config))
+        assert student.policy.features_extractor.team_aware_channels is True
+    saved = tmp_path / "aware.zip"
+    student.save(saved)
+    agent = make_agent(str(saved))
+    assert agent.env_options["team_aware_channels"] is True
+    _, kwargs = pretrained_env_kwargs(saved)
+    assert kwargs["team_aware_channels"] is True
+    # The harness's env: the option in a team, dropped for one robot (nothing to count).
+    team_env = make_eval_env({**ENV, **agent.env_options, "num_robots": 2})
+    reference = make_eval_env(aware_env)
+    for robot, obs in team_env.reset(seed=5)[0].items():
+        np.testing.assert_array_equal(obs["x"], reference.reset(seed=5)[0][robot]["x"])
+    assert type(make_eval_env({**ENV, **agent.env_options})).__name__ == "SATGraphEnv"
+    # A team-aware model is refused as the start of a run whose env is not, and back.
+    plain = _team_config(initial_model=str(saved))
+    with pytest.raises(ValueError, match="team_aware_channels"):
+        make_student(plain, make_env(plain))
+    plain_team = tmp_path / "plain.zip"
+    make_student(_team_config(initial_model=str(path)), make_env(_team_config())).save(plain_team)
+    aware = _team_config(initial_model=str(plain_team), env_kwargs=aware_env)
+    with pytest.raises(ValueError, match="team_aware_channels"):
+        make_student(aware, make_env(aware))
+
+
+def test_team_aware_channels_need_a_team_model():
+    from sb3_satgraph.policies.policy import SATGraphExtractor
+
+    from sb3_satgraph.envs.team import SATGraphTeamEnv
+
+    space = SATGraphTeamEnv(**ENV, num_robots=2).observation_space("robot_0")
+    with pytest.raises(ValueError, match="needs team_column=True"):
+        SATGraphExtractor(space, observation_channels=CHANNELS, team_aware_channels=True)
+    with pytest.raises(ValueError, match="team_aware_channels must be True or False"):
+        SATGraphExtractor(
+            space, observation_channels=CHANNELS, team_column=True, team_aware_channels=1
+        )

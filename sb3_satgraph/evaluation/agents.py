@@ -60,8 +60,14 @@ class LearnedAgent(Agent):
 
     @property
     def env_options(self) -> dict[str, Any]:
-        channels = getattr(self.model.policy.features_extractor, "observation_channels", ())
-        return {"observation_channels": channels} if channels else {}
+        extractor = self.model.policy.features_extractor
+        options: dict[str, Any] = {}
+        channels = getattr(extractor, "observation_channels", ())
+        if channels:
+            options["observation_channels"] = channels
+        if getattr(extractor, "team_aware_channels", False):
+            options["team_aware_channels"] = True
+        return options
 
     def model_view(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """``obs`` (one observation or a batch) with the columns of ``x`` the model reads."""

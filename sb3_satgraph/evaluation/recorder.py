@@ -97,6 +97,8 @@ def make_env(options: dict[str, Any]) -> EvalEnv:
     single-robot env (with R = 1 both play the same episodes, MODEL.md 11)."""
     if int(options.get("num_robots", 1)) > 1:
         return SATGraphTeamEnv(**options)
+    # A team-aware model alone: with no other robot its gains are the plain gains.
+    options = {key: value for key, value in options.items() if key != "team_aware_channels"}
     return SATGraphEnv(**options)
 
 

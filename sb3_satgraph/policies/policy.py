@@ -66,6 +66,12 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         Whether ``x`` carries the team column (other robots on the node, MODEL.md 11):
         true for the observations of a team env with ``num_robots > 1``. Saved with the
         model like ``observation_channels``.
+    team_aware_channels : bool
+        Whether the ``view_gain`` / ``reach_gain`` channels were built with the team env's
+        ``team_aware_channels=True`` (each robot's gains with the other robots' views
+        counted as seen). It does not change the network; it is saved with the model so
+        that an evaluation builds the channels the model was trained on. Needs
+        ``team_column=True``.
     """
 
     def __init__(
@@ -80,6 +86,7 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         max_target_xi: float | None = None,
         num_layers: int = NUM_LAYERS,
         kernels: str = "auto",
+        team_aware_channels: bool = False,
     ) -> None:
         num_slots = int(observation_space["neighbors"].shape[0])
         super().__init__(observation_space, features_dim=num_slots + hidden_dim)
@@ -95,6 +102,16 @@ class SATGraphExtractor(BaseFeaturesExtractor):
         if not isinstance(team_column, (bool, np.bool_)):
             raise ValueError(f"team_column must be True or False, got {team_column!r}")
         self.team_column = bool(team_column)
+        if not isinstance(team_aware_channels, (bool, np.bool_)):
+            raise ValueError(
+                f"team_aware_channels must be True or False, got {team_aware_channels!r}"
+            )
+        if team_aware_channels and not self.team_column:
+            raise ValueError(
+                "team_aware_channels=True describes a team model's gain channels: it needs "
+                "team_column=True"
+            )
+        self.team_aware_channels = bool(team_aware_channels)
         in_dim = observation_space["x"].shape[-1]
         columns = feature_columns(self.observation_channels, self.team_column)
         if in_dim != len(columns):
@@ -279,6 +296,7 @@ class _GraphPolicyMixin:
                 "abstract_input",
                 "observation_channels",
                 "team_column",
+                "team_aware_channels",
                 "max_target_xi",
                 "num_layers",
                 "kernels",
@@ -443,7 +461,8 @@ class SATGraphPolicy(_GraphPolicyMixin, ActorCriticPolicy):
     **kwargs
         ``num_layers`` (graph layers, 3 in the thesis), ``abstract_input`` (``"constant"``,
         the thesis, or ``"pooled"``), ``observation_channels`` (the env's extra channels),
-        ``team_column`` (true for a team env's observations), ``max_target_xi`` and
+        ``team_column`` (true for a team env's observations), ``team_aware_channels``
+        (the team env's option the channels were built with), ``max_target_xi`` and
         ``kernels`` (``"auto"``, ``"native"`` or ``"torch"``) go to
         :class:`SATGraphExtractor`; other ``ActorCriticPolicy`` options (``ortho_init``,
         ``optimizer_class``, ...) to SB3; ``net_arch`` is not used.

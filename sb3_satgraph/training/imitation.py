@@ -189,6 +189,7 @@ def make_student(config: ImitationConfig, env: gym.Env, **ppo_kwargs: Any):
                 "ppo_kwargs cannot be given with initial_model (the model keeps its own)"
             )
         return _initial_student(config, env)
+    policy_kwargs = dict(config.policy_kwargs)
     if _is_team(env):
         env = make_vec_env(
             config.env_id,
@@ -197,10 +198,13 @@ def make_student(config: ImitationConfig, env: gym.Env, **ppo_kwargs: Any):
             env_kwargs=chunk_env_kwargs(config),
             vec_env_cls=TeamVecEnv,
         )
+        if chunk_env_kwargs(config).get("team_aware_channels"):
+            # Recorded with the model, so that evaluations build the same channels.
+            policy_kwargs["team_aware_channels"] = True
     return PPO(
         SATGraphPolicy,
         env,
-        policy_kwargs=dict(config.policy_kwargs),
+        policy_kwargs=policy_kwargs,
         gamma=config.gamma,
         seed=config.seed,
         device="cpu",
@@ -239,6 +243,14 @@ def _initial_student(config: ImitationConfig, env: gym.Env):
         model = team_model_from_single(model, env.num_robots, config.seed, extra)
     elif not _is_team(env) and extractor.get("team_column"):
         raise ValueError(f"initial_model {spec!r} is a team model; the env {config.env_id} is not")
+    else:
+        aware = bool(chunk_env_kwargs(config).get("team_aware_channels", False))
+        if _is_team(env) and bool(extractor.get("team_aware_channels", False)) != aware:
+            raise ValueError(
+                f"initial_model {spec!r} was trained with team_aware_channels="
+                f"{not aware}, the env's is {aware}; set env_kwargs' team_aware_channels "
+                "to the model's"
+            )
     return model
 
 

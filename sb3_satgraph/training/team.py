@@ -75,7 +75,9 @@ def team_model_from_single(
         Seed of the PPO model and its env.
     env_kwargs : dict, optional
         Options of ``SATGraph-Team-v0`` besides ``num_robots`` and the model's own
-        ``observation_channels`` (e.g. ``reward_scale``).
+        ``observation_channels`` (e.g. ``reward_scale``). With ``team_aware_channels=True``
+        the team model records it (its extractor's ``team_aware_channels``), so that
+        evaluations build those channels.
     """
     extractor_kwargs = dict(single.policy.features_extractor_kwargs)
     if extractor_kwargs.get("team_column"):
@@ -85,7 +87,11 @@ def team_model_from_single(
     venv = make_vec_env(
         "SATGraph-Team-v0", n_envs=1, seed=seed, env_kwargs=kwargs, vec_env_cls=TeamVecEnv
     )
-    policy_kwargs = {**extractor_kwargs, "team_column": True}
+    policy_kwargs = {
+        **extractor_kwargs,
+        "team_column": True,
+        "team_aware_channels": bool(kwargs.get("team_aware_channels", False)),
+    }
     model = PPO(
         type(single.policy),
         venv,
