@@ -253,9 +253,8 @@ def test_a_team_aware_student_records_its_channels_for_the_harness(single_model,
 
 
 def test_team_aware_channels_need_a_team_model():
-    from sb3_satgraph.policies.policy import SATGraphExtractor
-
     from sb3_satgraph.envs.team import SATGraphTeamEnv
+    from sb3_satgraph.policies.policy import SATGraphExtractor
 
     space = SATGraphTeamEnv(**ENV, num_robots=2).observation_space("robot_0")
     with pytest.raises(ValueError, match="needs team_column=True"):
