@@ -64,8 +64,8 @@ def pretrained_env_kwargs(name: str | os.PathLike[str]) -> tuple[str, dict[str, 
     -------
     tuple of (str, dict)
         The registered env id and its keyword options: ``observation_channels``, and
-        ``num_robots``, ``team_aware_channels`` or the reward weights where the model
-        records them.
+        ``num_robots``, ``team_aware_channels``, the reward weights or other world options
+        (the ``.json``'s ``env_kwargs``, e.g. ``grid_size``) where the model records them.
 
     Raises
     ------
@@ -84,6 +84,10 @@ def pretrained_env_kwargs(name: str | os.PathLike[str]) -> tuple[str, dict[str, 
         kwargs["num_robots"] = int(meta["num_robots"])
     if policy.get("team_aware_channels"):
         kwargs["team_aware_channels"] = True
+    # World options the model was trained with where they are not its env id's defaults
+    # (a team model trained on 21x21 maps needs that padding to be fed by ``predict``).
+    for key, value in meta.get("env_kwargs", {}).items():
+        kwargs[key] = tuple(value) if isinstance(value, list) else value
     for key in _REWARD_WEIGHTS:
         # Only weights other than the env's default of 1: the thesis's models record 1.
         if meta.get(key, 1.0) != 1.0:

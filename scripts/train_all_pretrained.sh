@@ -10,3 +10,6 @@ bash scripts/train_imitation_models.sh 2
 $PY scripts/train_pretrained.py --task sat    --gnn gcn              --steps 120000
 $PY scripts/train_pretrained.py --task sat    --gnn static_attention --steps 120000
 bash scripts/train_seed.sh 2
+# The team model: imitation of team greedy with team-aware channels, from hetero-sat (seeds 1 and 2).
+$PY scripts/train_team_model.py --recipe team-imitation --expert greedy --from hetero-sat --team-aware-channels --seed 1
+$PY scripts/train_team_model.py --recipe team-imitation --expert greedy --from hetero-sat --team-aware-channels --seed 2 --variant seed2

@@ -4,7 +4,12 @@
     python scripts/train_team_model.py --recipe team-imitation --expert greedy \
         --from hetero-sat --seed 1 --variant imitation
 
-Recipe ``team-imitation`` (measured, not shipped: docs/benchmarks.md, "Teams"):
+The shipped ``hetero-sat-team`` (and ``-seed2``, ``--seed 2 --variant seed2``):
+
+    python scripts/train_team_model.py --recipe team-imitation --expert greedy \
+        --from hetero-sat --team-aware-channels --seed 1
+
+Recipe ``team-imitation`` (docs/benchmarks.md, "Teams"):
 ``satgraph-imitate`` on ``SATGraph-Team-v0`` from the team planner ``--expert``, the
 student starting as independent play of ``--from``, its chunks mixing 2 and 4 robots on
 21x21 empty and cluttered maps with 10-20 targets and ``--max-steps`` steps
@@ -13,7 +18,7 @@ student starting as independent play of ``--from``, its chunks mixing 2 and 4 ro
 fine-tuning from the cloned model. Use a ``--variant`` so that the shipped
 ``<from>-team.zip`` is not replaced.
 
-Recipe ``team-warm-start`` (the shipped ``hetero-sat-team``): the team model starts as
+Recipe ``team-warm-start`` (measured, not shipped): the team model starts as
 independent play of the shipped single-robot model ``--from``
 (``sb3_satgraph.training.team.team_model_from_single``: the same network with a zero
 weight on the team column), then ``--steps`` robot steps of PPO
@@ -171,7 +176,16 @@ def main() -> None:
             else max(entry["num_robots"] for entry in TEAM_MIXTURE)
         ),
         "team_column": True,
+        "team_aware_channels": bool(
+            model.policy.features_extractor_kwargs.get("team_aware_channels", False)
+        ),
         "observation_channels": list(env_kwargs.get("observation_channels", [])),
+        # What make_pretrained_env builds besides the env id's defaults (the padding).
+        **(
+            {"env_kwargs": {k: v for k, v in TEAM_IMITATION_ENV.items() if k != "max_steps"}}
+            if args.recipe == "team-imitation"
+            else {}
+        ),
         "abstract_input": model.policy.features_extractor.network.abstract_input,
         "ppo_steps": int(model.num_timesteps),
         "wall_clock_s": round(time.time() - start, 1),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import gymnasium as gym
@@ -59,6 +60,24 @@ def test_a_zip_without_json_reads_the_policy_options(tmp_path):
     assert kwargs == {"observation_channels": ["belief_mass", "view_gain", "reach_gain"]}
     env = sb3_satgraph.make_pretrained_env(str(path), env_id="SATGraph-Search-v0")
     assert env.spec.id == "SATGraph-Search-v0"
+
+
+def test_the_world_options_a_model_records_make_its_env(tmp_path):
+    path = tmp_path / "model.zip"
+    shutil.copy(sb3_satgraph.pretrained.model_path("search"), path)
+    meta = {"env_id": "SATGraph-Search-v0", "env_kwargs": {"grid_size": 9, "num_targets": [1, 3]}}
+    path.with_suffix(".json").write_text(json.dumps(meta))
+    _, kwargs = pretrained_env_kwargs(path)
+    assert kwargs["grid_size"] == 9 and kwargs["num_targets"] == (1, 3)
+    env = sb3_satgraph.make_pretrained_env(str(path))
+    assert env.unwrapped.config.grid_size == 9
+    assert sb3_satgraph.make_pretrained_env(str(path), grid_size=11).unwrapped.config.grid_size == 11
+
+
+def test_the_shipped_team_model_plays_the_team_aware_channels_it_was_trained_on():
+    _, kwargs = pretrained_env_kwargs("hetero-sat-team")
+    assert kwargs["team_aware_channels"] is True
+    assert load_pretrained("hetero-sat-team").policy.features_extractor.team_aware_channels
 
 
 @pytest.mark.parametrize("bad", ["no-such-model", "missing/model.zip"])
