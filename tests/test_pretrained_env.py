@@ -71,7 +71,9 @@ def test_the_world_options_a_model_records_make_its_env(tmp_path):
     assert kwargs["grid_size"] == 9 and kwargs["num_targets"] == (1, 3)
     env = sb3_satgraph.make_pretrained_env(str(path))
     assert env.unwrapped.config.grid_size == 9
-    assert sb3_satgraph.make_pretrained_env(str(path), grid_size=11).unwrapped.config.grid_size == 11
+    assert (
+        sb3_satgraph.make_pretrained_env(str(path), grid_size=11).unwrapped.config.grid_size == 11
+    )
 
 
 def test_the_shipped_team_model_plays_the_team_aware_channels_it_was_trained_on():
