@@ -4,9 +4,10 @@
 ``SATGraph-SAT-v0`` and of ``SATGraph-Team-v0``, with the three extra channels) and each
 shipped model's logits and deterministic actions on them, as written by the network
 before the constant abstract row's attention was narrowed to its ``is_abstract`` column
-(``hetero-search``, ``hetero-sat-prm``, ``hetero-track`` and their ``-seed2``, trained
-after that, by the current network; the PRM models on these lattice observations, 4 of
-their 12 slots).
+(``hetero-search``, ``hetero-sat-prm``, ``hetero-track``, ``hetero-sat-team`` and their
+``-seed2``, trained after that, by the current network; the PRM models on these lattice
+observations, 4 of their 12 slots; the team models on the team walk's channels as the
+team env builds them by default).
 """
 
 from __future__ import annotations
