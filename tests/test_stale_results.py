@@ -66,3 +66,21 @@ def test_a_retrained_model_at_the_same_path_changes_the_key(tmp_path):
     shutil.copy(model_path("static_attention-sat"), path)
     assert episode_key(task) != before
     assert episode_key(task) == episode_key(task)
+
+
+def test_a_run_that_stops_early_leaves_the_earlier_run_record(tmp_path, monkeypatch):
+    import pytest
+
+    import sb3_satgraph.evaluation.harness as harness
+
+    _run(tmp_path / "a", seed=1)
+    before = (tmp_path / "a" / "run.json").read_text()
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(harness, "run_tasks", killed)
+    with pytest.raises(KeyboardInterrupt):
+        _run(tmp_path / "a", seed=2)
+    # The record still names the settings (and model files) of the episodes on disk.
+    assert (tmp_path / "a" / "run.json").read_text() == before

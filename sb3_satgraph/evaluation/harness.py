@@ -397,6 +397,18 @@ def _run_and_report(
         for member in range(members[spec])
         for i in range(episodes)
     ]
+    run_tasks(
+        tasks,
+        out,
+        backend=backend,
+        workers=workers,
+        address=address,
+        progress=progress,
+        batch_size=batch_size,
+        ray_listen_all=ray_listen_all,
+    )
+    # Written once the episodes are in: a killed run leaves the earlier run.json, which
+    # names the model files its tables were played by.
     (out / "run.json").write_text(
         json.dumps(
             {
@@ -422,16 +434,6 @@ def _run_and_report(
             indent=2,
             default=str,
         )
-    )
-    run_tasks(
-        tasks,
-        out,
-        backend=backend,
-        workers=workers,
-        address=address,
-        progress=progress,
-        batch_size=batch_size,
-        ray_listen_all=ray_listen_all,
     )
 
     # Only files of this run's keys: a table never mixes in another run's episodes.
