@@ -15,8 +15,9 @@ student starting as independent play of ``--from``, its chunks mixing 2 and 4 ro
 21x21 empty and cluttered maps with 10-20 targets and ``--max-steps`` steps
 (:data:`TEAM_MIXTURE`, the regime of the ``team-21`` scenario), rounds kept in
 ``logs/pretrained/<name>/imitate/`` and resumed when run again; ``--steps`` > 0 adds PPO
-fine-tuning from the cloned model. Use a ``--variant`` so that the shipped
-``<from>-team.zip`` is not replaced.
+fine-tuning from the cloned model, in the same regime (map size, targets, episode length,
+team-aware channels) with ``--num-robots`` robots in each team env. Use a ``--variant`` so
+that the shipped ``<from>-team.zip`` is not replaced.
 
 Recipe ``team-warm-start`` (measured, not shipped): the team model starts as
 independent play of the shipped single-robot model ``--from``
@@ -129,6 +130,10 @@ def main() -> None:
         team_model_from_single(single, args.num_robots, args.seed, extra).save(initial)
     if args.recipe == "team-warm-start" and args.steps <= 0:
         parser.error("--recipe team-warm-start needs --steps > 0 (robot steps of PPO)")
+    if imitation:
+        # PPO plays the cloned student in its imitation regime (map size, targets, episode
+        # length, team-aware channels), with --num-robots robots in every team env.
+        env_kwargs = {**env_kwargs, **imitation["env_kwargs"], "num_robots": args.num_robots}
     command = [
         str(Path(sys.executable).with_name("satgraph-train")),
         *("--algo", "ppo", "--env", ENV_ID, "--seed", str(args.seed)),
@@ -173,8 +178,10 @@ def main() -> None:
         "num_robots": (
             args.num_robots
             if args.recipe == "team-warm-start"
-            else max(entry["num_robots"] for entry in TEAM_MIXTURE)
+            else max(args.num_robots if args.steps > 0 else 0,
+                     *(entry["num_robots"] for entry in TEAM_MIXTURE))
         ),
+        **({"ppo_num_robots": args.num_robots} if args.steps > 0 else {}),
         "team_column": True,
         "team_aware_channels": bool(
             model.policy.features_extractor_kwargs.get("team_aware_channels", False)
