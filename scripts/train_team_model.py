@@ -178,8 +178,10 @@ def main() -> None:
         "num_robots": (
             args.num_robots
             if args.recipe == "team-warm-start"
-            else max(args.num_robots if args.steps > 0 else 0,
-                     *(entry["num_robots"] for entry in TEAM_MIXTURE))
+            else max(
+                args.num_robots if args.steps > 0 else 0,
+                *(entry["num_robots"] for entry in TEAM_MIXTURE),
+            )
         ),
         **({"ppo_num_robots": args.num_robots} if args.steps > 0 else {}),
         "team_column": True,
