@@ -419,8 +419,10 @@ class _GraphPolicyMixin:
         """
         self.check_observation(observation)
         single = np.ndim(observation["x"]) == 2
+        # SB3's device property walks every module for a parameter (~25 us): read once.
+        device = self.device
         tensors = {
-            key: th.as_tensor(np.asarray(observation[key], dtype=np.float32), device=self.device)
+            key: th.as_tensor(np.asarray(observation[key], dtype=np.float32), device=device)
             for key in OBSERVATION_KEYS
         }
         if single:
