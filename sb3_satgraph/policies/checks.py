@@ -8,8 +8,8 @@ SB3's shape check, neither of which says which env the model needs; NaN, or a ``
 (an index past the padding even reads the next sample's rows of a batch).
 
 :func:`check_graph_observation` runs on every ``predict`` and ``predict_graph`` call, so it
-is a handful of vectorised numpy reductions over arrays of a few thousand floats (a few
-microseconds, against about two milliseconds for a decision).
+is a handful of vectorised numpy reductions over arrays of a few thousand floats: about
+0.1 ms for one observation of the shipped models' env, a few percent of a decision.
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ def check_graph_observation(
             + HOW_TO_MAKE_ENV.format(channels=list(channels))
         )
     for key, value in arrays.items():
-        # One reduction per key: isfinite over a few thousand floats is microseconds.
+        # One reduction per key over a few thousand floats.
         if value.dtype.kind == "f" and not np.isfinite(value).all():
             raise ValueError(
                 f"observation: {key} holds NaN or infinite values; every entry of a "
