@@ -157,6 +157,10 @@ def main() -> None:
     else:
         final = initial
     model = PPO.load(final, device="cpu")
+    # The team sizes it was trained with: imitation's mixture, then PPO's teams.
+    trained_robots = [e["num_robots"] for e in TEAM_MIXTURE] if imitation else []
+    if args.steps > 0:
+        trained_robots.append(args.num_robots)
     shipped = ship_model(final, name)
     meta = {
         "name": name,
@@ -175,14 +179,7 @@ def main() -> None:
         "initial_model": args.single,
         "initial_model_sha256": file_hash(model_path(args.single)),
         # The largest team it was trained with (the env make_pretrained_env builds).
-        "num_robots": (
-            args.num_robots
-            if args.recipe == "team-warm-start"
-            else max(
-                args.num_robots if args.steps > 0 else 0,
-                *(entry["num_robots"] for entry in TEAM_MIXTURE),
-            )
-        ),
+        "num_robots": max(trained_robots),
         **({"ppo_num_robots": args.num_robots} if args.steps > 0 else {}),
         "team_column": True,
         "team_aware_channels": bool(
