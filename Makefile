@@ -10,7 +10,7 @@ install: $(STAMP)
 
 # torch is pinned exactly: on these machines 2.13.0 is a CPU build on disk, an unpinned
 # torch would pull a multi-GB CUDA build.
-$(STAMP): setup.cfg setup.py pyproject.toml sb3_satgraph/policies/_native.c
+$(STAMP): setup.cfg setup.py pyproject.toml sb3_satgraph/policies/_native.c sb3_satgraph/world/_kernels.c
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet torch==2.13.0
@@ -53,4 +53,4 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check sb3_satgraph tests benchmarks scripts experiments
 
 clean:
-	rm -rf $(VENV) build *.egg-info demo_output sb3_satgraph/policies/_native*.so
+	rm -rf $(VENV) build *.egg-info demo_output sb3_satgraph/policies/_native*.so sb3_satgraph/world/_kernels*.so

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from sb3_satgraph.world import kernels
 from sb3_satgraph.world.config import MAX_LATTICE_POINTS, MAX_ROBOTS, WorldConfig, _integer
 from sb3_satgraph.world.graph import MAX_HOP_NODES
 from sb3_satgraph.world.world import SearchTrackWorld
@@ -304,9 +305,62 @@ def check_padding(graph, max_nodes: int, max_edges: int) -> None:
         raise ValueError(f"max_edges={max_edges} is too small: this map has {e} directed edges")
 
 
-def reach_gains(reach_discount: np.ndarray, gains: np.ndarray) -> np.ndarray:
+_FIRST = np.zeros(1, dtype=np.int64)
+
+
+class ReachDiscount:
+    """One graph's ``reach_gain`` discount ``1 / (1 + hops(k, g))``.
+
+    The C kernel (:func:`~sb3_satgraph.world.kernels.reach_max`) reads the hop counts as
+    uint16 (2 bytes a pair, so that a batch's graphs stay in cache), looks the discount up,
+    and scans each node's nodes nearest first (``order``) until no farther gain can win;
+    the numpy path multiplies by the float64 matrix, built on its first use. Both give the
+    same numbers.
+
+    Parameters
+    ----------
+    hop_distances : numpy.ndarray
+        ``(N, N)`` hop counts of a connected graph
+        (:attr:`~sb3_satgraph.world.graph.WorldGraph.hop_distances`).
+    """
+
+    def __init__(self, hop_distances: np.ndarray) -> None:
+        self._hop_distances = hop_distances
+        self._matrix: np.ndarray | None = None
+        # MAX_HOP_NODES keeps every hop count below 2**16.
+        self.hops = hop_distances.astype(np.uint16)
+        self.order = np.argsort(self.hops, axis=1, kind="stable").astype(np.uint16)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """``(N, N)`` float64 discounts."""
+        if self._matrix is None:
+            self._matrix = 1.0 / (1.0 + self._hop_distances.astype(np.float64))
+        return self._matrix
+
+
+def reach_gains(discount: ReachDiscount, gains: np.ndarray) -> np.ndarray:
     """The ``reach_gain`` channel: ``max_g gains_g / (1 + hops(k, g))`` for every node k."""
-    return (reach_discount * gains[None, :]).max(axis=1)
+    if kernels.available():
+        return kernels.reach_max([discount.hops], [discount.order], gains, _FIRST)
+    return (discount.matrix * gains[None, :]).max(axis=1)
+
+
+def segmented_reach_gains(
+    discounts: list[ReachDiscount], gains: np.ndarray, segments
+) -> np.ndarray:
+    """:func:`reach_gains` of B graphs end to end (``segments``), each with its own
+    discount."""
+    if kernels.available():
+        return kernels.reach_max(
+            [d.hops for d in discounts], [d.order for d in discounts], gains, segments.starts
+        )
+    return np.concatenate(
+        [
+            reach_gains(discount, episode_gains)
+            for discount, episode_gains in zip(discounts, segments.split(gains), strict=True)
+        ]
+    )
 
 
 def graph_layout(
@@ -315,7 +369,7 @@ def graph_layout(
     """What one graph fixes of its observations: the padded ``x`` template (the abstract
     row set), ``node_mask``, ``edge_index``, ``edge_mask``, the scaled float32
     ``positions``, float32 ``neighbors`` and, with ``reach``, the ``reach_gain``
-    channel's per-map discount ``1 / (1 + hops)``.
+    channel's per-map :class:`ReachDiscount`.
 
     Raises
     ------
@@ -342,7 +396,10 @@ def graph_layout(
     }
     if reach:
         # Per map, not per step: the discount of a gain g hops away.
-        layout["reach_discount"] = 1.0 / (1.0 + graph.hop_distances.astype(np.float64))
+        hops = graph.hop_distances
+        if (hops < 0).any():
+            raise ValueError("observation_channels: reach_gain needs a connected graph")
+        layout["reach_discount"] = ReachDiscount(hops)
     return layout
 
 
@@ -653,10 +710,4 @@ class BatchObservationBuilder:
             if name == "view_gain":
                 nodes[:, column] = gains
             else:
-                reach = [
-                    reach_gains(discount, episode_gains)
-                    for discount, episode_gains in zip(
-                        self._reach, world.segments.split(gains), strict=True
-                    )
-                ]
-                nodes[:, column] = np.concatenate(reach)
+                nodes[:, column] = segmented_reach_gains(self._reach, gains, world.segments)

@@ -13,6 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy import special
 
+from sb3_satgraph.world import kernels
 from sb3_satgraph.world.segments import Segments
 
 _LN2 = math.log(2.0)
@@ -353,6 +354,17 @@ def expected_entropy_after_sensing(
     """
     terms = special.entr(beliefs) / _LN2  # (M, N), -b log2 b
     view = fov_matrix.astype(np.float64, copy=False)
+    if kernels.available():
+        # The same numbers in one pass (world/kernels.py): the entropies' sums stay here,
+        # so that their order is numpy's.
+        if segments is None:
+            entropies, owner = terms.sum(axis=1)[None, :], None
+        else:
+            entropies, owner = segments.sums(terms).T, segments.owner
+        log2_miss = math.log2(1.0 - p_detect) if p_detect < 1.0 else 0.0
+        return kernels.expected_entropy(
+            view, beliefs, terms, entropies, owner, p_detect, log2_miss, _LN2
+        )
     mass = np.asarray(view @ beliefs.T)  # (V, M)
     in_view = np.asarray(view @ terms.T)
     z = np.clip(1.0 - p_detect * mass, 0.0, 1.0)

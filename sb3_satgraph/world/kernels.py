@@ -1,0 +1,126 @@
+"""The optional C kernels of the observation channels' arithmetic (``_kernels.c``).
+
+With the three channels the shipped models read, the expected entropy after one sensing
+from every node (``view_gain``, and greedy's gains) and the ``reach_gain`` channel's
+``(N, N)`` max-product were most of an env step: numpy makes a temporary and a call for
+each operation of the closed form, and multiplies every belief by every view, most of
+them zero. The kernels compute the same numbers, bit for bit (same operations in the same
+order, libm's logarithm as ``scipy.special.entr`` uses, no FMA contraction), in one pass
+that skips the nodes no belief holds.
+
+:mod:`~sb3_satgraph.world.model` and :mod:`~sb3_satgraph.envs.observation` call them where
+:func:`available`, and their numpy code otherwise; ``tests/test_kernels.py`` checks that
+both give equal arrays. The library is built by ``setup.py`` where a C compiler is found
+(any CPU: the file needs no instruction set beyond the baseline), and switched off by
+``SATGRAPH_NATIVE=0`` (read at import; the same switch as the policy's kernels) or, for a
+block, by :func:`disabled`.
+
+The module takes numpy arrays through the buffer protocol and checks their dtypes, shapes
+and indices itself (a ``TypeError`` or ``ValueError`` naming the argument); a build older
+than this file (its ``VERSION``) is refused with a ``RuntimeWarning``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import warnings
+from collections.abc import Iterator
+
+import numpy as np
+
+__all__ = ["available", "disabled", "expected_entropy", "reach_max"]
+
+#: ``_kernels.VERSION`` of the C file this module was written for.
+_VERSION = 2
+
+
+def _load() -> tuple[object | None, str]:
+    """The extension module and "", or None and why not."""
+    try:
+        from sb3_satgraph.world import _kernels
+    except ImportError:  # not built: no C compiler where the package was installed
+        return None, "the extension sb3_satgraph.world._kernels is not built"
+    version = getattr(_kernels, "VERSION", 1)
+    if version != _VERSION:
+        reason = f"{_kernels.__file__} is a stale build (version {version}, expected {_VERSION})"
+        warnings.warn(
+            f"{reason}; the numpy path runs. Rebuild it: pip install -e . (or make install)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return None, reason
+    return _kernels, ""
+
+
+_MODULE, LOAD_PROBLEM = _load()
+_enabled = os.environ.get("SATGRAPH_NATIVE", "1") != "0"
+
+
+def available() -> bool:
+    """Whether the kernels were built, load and are switched on."""
+    return _MODULE is not None and _enabled
+
+
+@contextlib.contextmanager
+def disabled() -> Iterator[None]:
+    """Run the numpy path inside the block (for comparisons and tests)."""
+    global _enabled
+    saved, _enabled = _enabled, False
+    try:
+        yield
+    finally:
+        _enabled = saved
+
+
+def expected_entropy(
+    view,
+    beliefs: np.ndarray,
+    terms: np.ndarray,
+    entropies: np.ndarray,
+    owner: np.ndarray | None,
+    p_detect: float,
+    log2_miss: float,
+    ln2: float,
+) -> np.ndarray:
+    """``(V, M)`` :func:`~sb3_satgraph.world.model.expected_entropy_after_sensing` from
+    its prologue: ``view`` the float64 CSR fields of view, ``beliefs`` and ``terms``
+    (``-b log2 b``) ``(M, N)``, ``entropies`` ``(B, M)`` (the row of viewpoint v's
+    episode is ``owner[v]``; ``owner`` None: one row), ``log2_miss`` ``log2(1 - p)``."""
+    out = np.empty((view.shape[0], beliefs.shape[0]))
+    _MODULE.expected_entropy(
+        view.indptr.astype(np.int64, copy=False),
+        view.indices,
+        view.data,
+        np.ascontiguousarray(beliefs, dtype=np.float64),
+        np.ascontiguousarray(terms, dtype=np.float64),
+        np.ascontiguousarray(entropies, dtype=np.float64),
+        owner,
+        float(p_detect),
+        float(log2_miss),
+        float(ln2),
+        out,
+    )
+    return out
+
+
+#: ``1 / (1 + h)`` for every hop count h a uint16 holds: the ``reach_gain`` channel's
+#: discount, the same float64 values as ``1.0 / (1.0 + hops)``.
+HOP_DISCOUNTS = 1.0 / (1.0 + np.arange(2**16, dtype=np.float64))
+
+
+def reach_max(
+    hops: list[np.ndarray], orders: list[np.ndarray], gains: np.ndarray, starts: np.ndarray
+) -> np.ndarray:
+    """``max_g gains[g] / (1 + hops[k, g])`` (the discount looked up in
+    :data:`HOP_DISCOUNTS`) for every node k of B graphs end to end.
+
+    ``hops[b]`` is graph b's C-contiguous uint16 ``(n, n)`` hop counts and ``orders[b]``
+    each row's nodes by hop count, nearest first (``argsort(hops, axis=1)`` as uint16: the
+    kernel's scan stops early by it, so any other order gives wrong maxima); its n nodes
+    start at ``starts[b]`` (int64) on the node axis of ``gains``."""
+    out = np.empty(len(gains))
+    _MODULE.reach_max(
+        hops, orders, HOP_DISCOUNTS, np.ascontiguousarray(gains, dtype=np.float64), starts, out
+    )
+    return out

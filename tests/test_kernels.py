@@ -1,0 +1,212 @@
+"""The observation channels' C kernels (``world/_kernels.c``, ``world/kernels.py``).
+
+They must give the numpy path's numbers bit for bit (not merely close: greedy's ties and a
+policy's observations must not depend on whether the extension is built), on single
+graphs and on a batch's segmented axis, with ``p_detect`` 1 and below; refuse bad
+arrays with an error naming them; and leave whole episodes unchanged.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+import sb3_satgraph  # noqa: F401  (registers the envs)
+from sb3_satgraph.baselines import GreedyAgent
+from sb3_satgraph.envs import SATGraphVecEnv
+from sb3_satgraph.envs.observation import ReachDiscount, reach_gains, segmented_reach_gains
+from sb3_satgraph.world import kernels, model
+from sb3_satgraph.world.segments import Segments
+
+needs_kernels = pytest.mark.skipif(not kernels.available(), reason="C kernels not built")
+CHANNELS = ("belief_mass", "view_gain", "reach_gain")
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal arrays, bit for bit, except the sign of a zero."""
+    return a.shape == b.shape and np.array_equal(np.abs(a).view(np.int64), np.abs(b).view(np.int64))
+
+
+def _beliefs(rng, rows: int, nodes: int, zero_rows: int = 1) -> np.ndarray:
+    """Normalised beliefs: sparse ones, a one-hot, a spread one, and all-zero rows."""
+    beliefs = np.zeros((rows, nodes))
+    for row in range(rows - zero_rows):
+        kind = row % 3
+        if kind == 0:
+            beliefs[row, rng.integers(nodes)] = 1.0
+        else:
+            support = rng.random(nodes) < (0.1 if kind == 1 else 0.9)
+            support[rng.integers(nodes)] = True
+            beliefs[row, support] = rng.random(support.sum())
+            beliefs[row] /= beliefs[row].sum()
+    return beliefs
+
+
+def _views(rng, nodes: int, density: float = 0.05) -> sp.csr_matrix:
+    view = sp.random(nodes, nodes, density=density, random_state=rng, format="csr")
+    view = (view + sp.eye(nodes, format="csr")).astype(bool)
+    return view.astype(np.float64).tocsr()
+
+
+def test_the_kernels_are_built_where_they_can_be():
+    # A broken build would otherwise pass every test below by skipping it.
+    if os.environ.get("SATGRAPH_NATIVE") == "0" or os.environ.get("SATGRAPH_ALLOW_NO_NATIVE"):
+        pytest.skip("native kernels switched off")
+    if platform.system() != "Linux":
+        pytest.skip("the kernels are built and tested on Linux")
+    assert kernels.available(), kernels.LOAD_PROBLEM
+
+
+@needs_kernels
+@pytest.mark.parametrize("p_detect", [1.0, 0.7])
+def test_expected_entropy_is_the_numpy_paths_bit_for_bit(p_detect):
+    rng = np.random.default_rng(0)
+    for nodes, rows in [(30, 4), (120, 9), (7, 1)]:
+        beliefs, view = _beliefs(rng, rows, nodes), _views(rng, nodes)
+        fast = model.expected_entropy_after_sensing(beliefs, view, p_detect)
+        with kernels.disabled():
+            slow = model.expected_entropy_after_sensing(beliefs, view, p_detect)
+        assert _same_bits(fast, slow)
+        assert (fast[:, -1] == 0).all()  # the all-zero row
+
+
+@needs_kernels
+@pytest.mark.parametrize("p_detect", [1.0, 0.8])
+def test_expected_entropy_on_a_segmented_axis_is_the_numpy_paths(p_detect):
+    rng = np.random.default_rng(1)
+    sizes = [25, 40, 13]
+    segments = Segments(np.array(sizes))
+    views = sp.block_diag([_views(rng, n) for n in sizes], format="csr")
+    beliefs = np.concatenate([_beliefs(rng, 5, n, zero_rows=b) for b, n in enumerate(sizes)], 1)
+    fast = model.expected_entropy_after_sensing(beliefs, views, p_detect, segments)
+    with kernels.disabled():
+        slow = model.expected_entropy_after_sensing(beliefs, views, p_detect, segments)
+    assert _same_bits(fast, slow)
+    # And the gains summed from it, as the batched world's view_gain.
+    entropies = model.belief_entropy(beliefs, segments)
+    fast = model.information_gains(beliefs, views, p_detect, entropies, segments)
+    with kernels.disabled():
+        slow = model.information_gains(beliefs, views, p_detect, entropies, segments)
+    assert _same_bits(fast, slow)
+
+
+def _graph(grid_size: int = 11, seed: int = 0):
+    env = gym.make("SATGraph-v0", grid_size=grid_size, obstacles="cluttered", num_targets=2)
+    env.reset(seed=seed)
+    return env.unwrapped.world.graph
+
+
+@needs_kernels
+def test_reach_gains_are_the_numpy_paths_for_any_gains():
+    rng = np.random.default_rng(2)
+    graph = _graph()
+    discount = ReachDiscount(graph.hop_distances)
+    n = graph.num_nodes
+    cases = [
+        rng.random(n),
+        np.where(rng.random(n) < 0.9, 0.0, rng.random(n)),  # most gains zero
+        np.zeros(n),
+        np.round(rng.random(n) * 3) / 3,  # ties
+        np.eye(n)[rng.integers(n)],  # one gain, far from most nodes
+        rng.random(n) - 0.5,  # negative gains: the kernel scans every node
+    ]
+    for gains in cases:
+        fast = reach_gains(discount, gains)
+        with kernels.disabled():
+            slow = reach_gains(discount, gains)
+        assert _same_bits(fast, slow)
+    # The definition itself, from the hop counts.
+    gains = cases[0]
+    expected = (gains[None, :] / (1.0 + graph.hop_distances)).max(axis=1)
+    np.testing.assert_allclose(reach_gains(discount, gains), expected, rtol=1e-15)
+
+
+@needs_kernels
+def test_segmented_reach_gains_are_each_graphs_own():
+    rng = np.random.default_rng(3)
+    graphs = [_graph(9, seed) for seed in range(3)]
+    discounts = [ReachDiscount(g.hop_distances) for g in graphs]
+    segments = Segments(np.array([g.num_nodes for g in graphs]))
+    gains = rng.random(segments.total)
+    fast = segmented_reach_gains(discounts, gains, segments)
+    each = [reach_gains(d, g) for d, g in zip(discounts, segments.split(gains), strict=True)]
+    with kernels.disabled():
+        slow = segmented_reach_gains(discounts, gains, segments)
+    assert _same_bits(fast, np.concatenate(each)) and _same_bits(fast, slow)
+
+
+@needs_kernels
+def test_bad_arrays_raise_errors_that_name_them():
+    rng = np.random.default_rng(4)
+    beliefs, view = _beliefs(rng, 3, 20), _views(rng, 20)
+    terms = np.zeros_like(beliefs)
+    entropies = np.zeros((1, 3))
+    ok = (view.indptr.astype(np.int64), view.indices, view.data, beliefs, terms, entropies)
+    out = np.empty((20, 3))
+    run = kernels._MODULE.expected_entropy
+    with pytest.raises(TypeError, match="beliefs must be float64"):
+        run(*ok[:3], beliefs.astype(np.float32), *ok[4:], None, 1.0, 0.0, 0.69, out)
+    with pytest.raises(TypeError, match="out must be a C-contiguous writable"):
+        run(*ok, None, 1.0, 0.0, 0.69, np.empty((3, 20)).T)
+    with pytest.raises(ValueError, match="sizes disagree"):
+        run(*ok, None, 1.0, 0.0, 0.69, np.empty((20, 4)))
+    bad_indices = view.indices.copy()
+    bad_indices[0] = 20
+    with pytest.raises(ValueError, match="out of range"):
+        run(*ok[:1], bad_indices, *ok[2:], None, 1.0, 0.0, 0.69, out)
+    graph = _graph(9)
+    discount = ReachDiscount(graph.hop_distances)
+    gains = rng.random(graph.num_nodes)
+    order = discount.order.copy()
+    order[0, 1] = graph.num_nodes
+    with pytest.raises(ValueError, match="order matrix holds a node past n"):
+        kernels.reach_max([discount.hops], [order], gains, np.zeros(1, dtype=np.int64))
+    with pytest.raises(TypeError, match="a hops matrix must be uint16"):
+        kernels.reach_max(
+            [discount.hops.astype(np.int64)], [discount.order], gains, np.zeros(1, np.int64)
+        )
+
+
+def _greedy_episode(seed: int, steps: int) -> list:
+    env = gym.make("SATGraph-v0", grid_size=11, obstacles="cluttered", num_targets=4, p_detect=0.9)
+    agent = GreedyAgent()
+    obs, info = env.reset(seed=seed)
+    agent.reset(env.unwrapped, seed=seed)
+    trace = []
+    for _ in range(steps):
+        action = agent.act(obs, info)
+        obs, reward, terminated, truncated, info = env.step(action)
+        trace.append((int(action), reward))
+        if terminated or truncated:
+            break
+    return trace
+
+
+@needs_kernels
+def test_greedy_plays_the_same_episode_with_and_without_the_kernels():
+    fast = _greedy_episode(5, 150)
+    with kernels.disabled():
+        slow = _greedy_episode(5, 150)
+    assert fast == slow
+
+
+@needs_kernels
+def test_batched_observations_with_channels_are_the_numpy_paths():
+    venv = SATGraphVecEnv(
+        3, env_id="SATGraph-v0", grid_size=9, num_targets=3, observation_channels=CHANNELS
+    )
+    venv.seed(7)
+    obs = venv.reset()
+    rng = np.random.default_rng(7)
+    for step in range(60):
+        mask = obs["action_mask"]
+        obs, *_ = venv.step((rng.random(mask.shape) * mask).argmax(1))
+        if step % 15 == 0:
+            with kernels.disabled():
+                slow = venv._builder.build(venv.world)
+            assert np.array_equal(obs["x"], slow["x"])
