@@ -150,15 +150,17 @@ def test_bad_arrays_raise_errors_that_name_them():
     out = np.empty((20, 3))
     run = kernels._MODULE.expected_entropy
     with pytest.raises(TypeError, match="beliefs must be float64"):
-        run(*ok[:3], beliefs.astype(np.float32), *ok[4:], None, 1.0, 0.0, 0.69, out)
+        run(
+            *ok[:3], beliefs.astype(np.float32), *ok[4:], np.zeros(1, np.int64), 1.0, 0.0, 0.69, out
+        )
     with pytest.raises(TypeError, match="out must be a C-contiguous writable"):
-        run(*ok, None, 1.0, 0.0, 0.69, np.empty((3, 20)).T)
-    with pytest.raises(ValueError, match="sizes disagree"):
-        run(*ok, None, 1.0, 0.0, 0.69, np.empty((20, 4)))
+        run(*ok, np.zeros(1, np.int64), 1.0, 0.0, 0.69, np.empty((3, 20)).T)
+    with pytest.raises(ValueError, match="arrays disagree"):
+        run(*ok, np.zeros(1, np.int64), 1.0, 0.0, 0.69, np.empty((20, 4)))
     bad_indices = view.indices.copy()
     bad_indices[0] = 20
-    with pytest.raises(ValueError, match="out of range"):
-        run(*ok[:1], bad_indices, *ok[2:], None, 1.0, 0.0, 0.69, out)
+    with pytest.raises(ValueError, match="outside its episode"):
+        run(*ok[:1], bad_indices, *ok[2:], np.zeros(1, np.int64), 1.0, 0.0, 0.69, out)
     graph = _graph(9)
     discount = ReachDiscount(graph.hop_distances)
     gains = rng.random(graph.num_nodes)

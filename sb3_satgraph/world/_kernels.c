@@ -22,7 +22,7 @@
 #include <string.h>
 
 /* Bumped whenever a function's arguments or meaning change: kernels.py refuses a stale build. */
-#define KERNELS_VERSION 2
+#define KERNELS_VERSION 3
 
 /* scipy.special.entr for a probability: -x log x, 0 at 0. */
 static inline double entr(double x)
@@ -33,57 +33,93 @@ static inline double entr(double x)
     return isnan(x) ? x : -INFINITY;
 }
 
-/* model.expected_entropy_after_sensing after its numpy prologue: for each viewpoint v
- * (a CSR row of the fields of view: indptr (V + 1), indices, data) and belief m (rows of
- * the (M, N) beliefs and of their entropy terms -b log2 b),
+/* The closed form of one viewpoint and belief from its mass and entropy terms in view. */
+static inline double expected_after(double mass, double in_view, double entropy, double p_detect,
+                                    double log2_miss, double ln2, int miss_term)
+{
+    double z = 1.0 - p_detect * mass;
+    z = z > 0.0 ? z : 0.0; /* numpy.clip: max, then min */
+    z = z < 1.0 ? z : 1.0;
+    double e = (entropy - p_detect * in_view) - entr(z) / ln2;
+    if (miss_term) e -= ((1.0 - p_detect) * mass) * log2_miss;
+    return (e >= 0.0 || isnan(e)) ? e : 0.0; /* numpy.maximum(e, 0) */
+}
+
+/* Lanes of the sums: the active beliefs are summed four at a time, in registers. */
+#define LANES 4
+
+/* model.expected_entropy_after_sensing after its numpy prologue, for one episode: for each
+ * of its viewpoints v (rows of the CSR fields of view: indptr, indices, data) and beliefs
+ * m (rows of the (M, N) beliefs and of their entropy terms -b log2 b, row stride
+ * node_stride, the episode's n nodes from column first_node),
  *   mass = sum over the view of b, in_view = the same of the terms (row order),
  *   z = clip(1 - p mass, 0, 1),
  *   E = (H - p in_view) - entr(z) / ln2 [- ((1 - p) mass) log2(1 - p) where p < 1],
  *   out[v, m] = max(E, 0),
- * with H = entropies[owner[v], m] (no owner: row 0). b_t, t_t: (N, M) scratch; held: (N,)
- * scratch; mass, in_view: (M,) scratch. */
-static void expected_entropy(const int64_t *indptr, const void *indices, int wide_indices,
-                             const double *data, int64_t V, const double *beliefs,
-                             const double *terms, int64_t M, int64_t N, const double *entropies,
-                             const int64_t *owner, double p_detect, double log2_miss, double ln2,
-                             int miss_term, double *out, double *b_t, double *t_t,
-                             unsigned char *held, double *mass, double *in_view)
+ * with H = entropies[m]. A belief with no mass in the episode has mass and in_view +0 at
+ * every viewpoint, so its value is computed once. Returns 1 where a view holds a node
+ * outside the episode (nothing is read through it), else 0. Scratch: b_t, t_t
+ * (n * padded A), active (M), fixed (M). */
+static int expected_entropy_episode(const int64_t *indptr, const void *indices, int wide,
+                                    const double *data, int64_t first_view, int64_t num_views,
+                                    int64_t first_node, int64_t n, const double *beliefs,
+                                    const double *terms, int64_t M, int64_t node_stride,
+                                    const double *entropies, double p_detect, double log2_miss,
+                                    double ln2, int miss_term, double *out, double *b_t,
+                                    double *t_t, int64_t *active, double *fixed)
 {
-    memset(held, 0, (size_t)N);
-    /* (N, M) copies, so that one node's beliefs are adjacent, and each node's flag of
-     * whether any belief holds mass there. */
-    for (int64_t m = 0; m < M; ++m)
-        for (int64_t j = 0; j < N; ++j) {
-            const double b = beliefs[m * N + j];
-            b_t[j * M + m] = b;
-            t_t[j * M + m] = terms[m * N + j];
-            if (b != 0.0) held[j] = 1;
-        }
-    const int64_t *indices64 = indices;
-    const int32_t *indices32 = indices;
-    for (int64_t v = 0; v < V; ++v) {
-        for (int64_t m = 0; m < M; ++m) mass[m] = 0.0, in_view[m] = 0.0;
-        for (int64_t jj = indptr[v]; jj < indptr[v + 1]; ++jj) {
-            const int64_t j = wide_indices ? indices64[jj] : (int64_t)indices32[jj];
-            if (!held[j]) continue; /* every term is +0 (b = 0) */
-            const double a = data[jj];
-            const double *bj = b_t + j * M, *tj = t_t + j * M;
-            for (int64_t m = 0; m < M; ++m) {
-                mass[m] += a * bj[m];
-                in_view[m] += a * tj[m];
-            }
-        }
-        const double *h = entropies + (owner ? owner[v] : 0) * M;
-        double *row = out + v * M;
-        for (int64_t m = 0; m < M; ++m) {
-            double z = 1.0 - p_detect * mass[m];
-            z = z > 0.0 ? z : 0.0; /* numpy.clip: max, then min */
-            z = z < 1.0 ? z : 1.0;
-            double e = (h[m] - p_detect * in_view[m]) - entr(z) / ln2;
-            if (miss_term) e -= ((1.0 - p_detect) * mass[m]) * log2_miss;
-            row[m] = (e >= 0.0 || isnan(e)) ? e : 0.0; /* numpy.maximum(e, 0) */
+    int64_t A = 0;
+    for (int64_t m = 0; m < M; ++m) {
+        const double *row = beliefs + m * node_stride + first_node;
+        int64_t j = 0;
+        while (j < n && row[j] == 0.0) ++j;
+        if (j < n)
+            active[A++] = m;
+        else
+            fixed[m] = expected_after(0.0, 0.0, entropies[m], p_detect, log2_miss, ln2, miss_term);
+    }
+    /* (n, width) copies, so that one node's active beliefs are adjacent; the lanes past A
+     * hold zeros (their sums are not read). */
+    const int64_t width = (A + LANES - 1) / LANES * LANES;
+    for (int64_t a = 0; a < width; ++a) {
+        const double *brow = a < A ? beliefs + active[a] * node_stride + first_node : NULL;
+        const double *trow = a < A ? terms + active[a] * node_stride + first_node : NULL;
+        for (int64_t j = 0; j < n; ++j) {
+            b_t[j * width + a] = brow ? brow[j] : 0.0;
+            t_t[j * width + a] = trow ? trow[j] : 0.0;
         }
     }
+    const int64_t *indices64 = indices;
+    const int32_t *indices32 = indices;
+    for (int64_t v = first_view; v < first_view + num_views; ++v) {
+        double *row = out + v * M;
+        for (int64_t m = 0, a = 0; m < M; ++m)
+            if (a < A && active[a] == m)
+                ++a;
+            else
+                row[m] = fixed[m];
+        for (int64_t a0 = 0; a0 < A; a0 += LANES) {
+            /* Each lane's sums run over the view in row order, as scipy's CSR product's
+             * do: the same sums, bit for bit. */
+            double m0 = 0.0, m1 = 0.0, m2 = 0.0, m3 = 0.0;
+            double i0 = 0.0, i1 = 0.0, i2 = 0.0, i3 = 0.0;
+            for (int64_t jj = indptr[v]; jj < indptr[v + 1]; ++jj) {
+                const int64_t j = (wide ? indices64[jj] : (int64_t)indices32[jj]) - first_node;
+                if (j < 0 || j >= n) return 1;
+                const double x = data[jj];
+                const double *bj = b_t + j * width + a0, *tj = t_t + j * width + a0;
+                m0 += x * bj[0], m1 += x * bj[1], m2 += x * bj[2], m3 += x * bj[3];
+                i0 += x * tj[0], i1 += x * tj[1], i2 += x * tj[2], i3 += x * tj[3];
+            }
+            const double mass[LANES] = {m0, m1, m2, m3}, in_view[LANES] = {i0, i1, i2, i3};
+            for (int64_t lane = 0; lane < LANES && a0 + lane < A; ++lane) {
+                const int64_t m = active[a0 + lane];
+                row[m] = expected_after(mass[lane], in_view[lane], entropies[m], p_detect,
+                                        log2_miss, ln2, miss_term);
+            }
+        }
+    }
+    return 0;
 }
 
 /* out[k] = max over j of table[hops[k, j]] * gains[j], for the n nodes of one graph:
@@ -162,80 +198,81 @@ static int get_array(PyObject *object, Py_buffer *view, char kind, int writable,
 
 static PyObject *py_expected_entropy(PyObject *self, PyObject *args)
 {
-    PyObject *o_indptr, *o_indices, *o_data, *o_beliefs, *o_terms, *o_entropies, *o_owner,
+    PyObject *o_indptr, *o_indices, *o_data, *o_beliefs, *o_terms, *o_entropies, *o_starts,
         *o_out;
     double p_detect, log2_miss, ln2;
     if (!PyArg_ParseTuple(args, "OOOOOOOdddO:expected_entropy", &o_indptr, &o_indices, &o_data,
-                          &o_beliefs, &o_terms, &o_entropies, &o_owner, &p_detect, &log2_miss,
+                          &o_beliefs, &o_terms, &o_entropies, &o_starts, &p_detect, &log2_miss,
                           &ln2, &o_out))
         return NULL;
     Py_buffer indptr = {0}, indices = {0}, data = {0}, beliefs = {0}, terms = {0},
-              entropies = {0}, owner = {0}, out = {0};
-    const int has_owner = o_owner != Py_None;
+              entropies = {0}, starts = {0}, out = {0};
     PyObject *result = NULL;
     double *scratch = NULL;
-    unsigned char *held = NULL;
+    int64_t *active = NULL;
     if (get_array(o_indptr, &indptr, 'l', 0, 0, "indptr") ||
         get_array(o_indices, &indices, 'l', 0, 1, "indices") ||
         get_array(o_data, &data, 'd', 0, 0, "data") ||
         get_array(o_beliefs, &beliefs, 'd', 0, 0, "beliefs") ||
         get_array(o_terms, &terms, 'd', 0, 0, "terms") ||
         get_array(o_entropies, &entropies, 'd', 0, 0, "entropies") ||
-        (has_owner && get_array(o_owner, &owner, 'l', 0, 0, "owner")) ||
+        get_array(o_starts, &starts, 'l', 0, 0, "starts") ||
         get_array(o_out, &out, 'd', 1, 0, "out"))
         goto done;
-    const int64_t V = ITEMS(indptr) - 1;
+    const int64_t V = ITEMS(indptr) - 1, B = ITEMS(starts);
     const int64_t M = beliefs.ndim == 2 ? beliefs.shape[0] : 0;
     const int64_t N = beliefs.ndim == 2 ? beliefs.shape[1] : 0;
-    const int64_t rows = M ? ITEMS(entropies) / M : 0;
-    if (V < 0 || beliefs.ndim != 2 || ITEMS(terms) != M * N || ITEMS(out) != V * M ||
-        ITEMS(indices) != ITEMS(data) || (has_owner ? ITEMS(owner) != V : rows < 1) ||
-        ITEMS(entropies) != rows * M) {
+    const int64_t *first = starts.buf, *ptr = indptr.buf;
+    /* One episode: every viewpoint and node. Several: episode b's viewpoints are its nodes,
+     * starts[b] .. starts[b + 1] - 1 (the batched world's axis). */
+    int ok = V >= 0 && beliefs.ndim == 2 && ITEMS(terms) == M * N && ITEMS(out) == V * M &&
+             ITEMS(indices) == ITEMS(data) && B >= 1 && ITEMS(entropies) == B * M &&
+             (B == 1 || V == N) && ptr[0] == 0 && ptr[V] == ITEMS(indices) && first[0] == 0;
+    for (int64_t b = 1; ok && b < B; ++b) ok = first[b] >= first[b - 1] && first[b] <= N;
+    for (int64_t v = 0; ok && v < V; ++v) ok = ptr[v + 1] >= ptr[v];
+    if (!ok) {
         PyErr_SetString(PyExc_ValueError,
-                        "expected_entropy: the arrays' sizes disagree (indptr V + 1, beliefs "
-                        "and terms (M, N), entropies (B, M), owner V, out (V, M))");
+                        "expected_entropy: the arrays disagree (indptr V + 1 from 0 to nnz, "
+                        "beliefs and terms (M, N), entropies (B, M), B increasing starts from 0 "
+                        "with V = N where B > 1, out (V, M))");
         goto done;
     }
-    const int64_t *ptr = indptr.buf;
-    const int wide = indices.itemsize == 8;
-    /* Every index is checked before the arithmetic reads through it. */
-    if (V >= 0 && (ptr[0] != 0 || ptr[V] != ITEMS(indices))) goto bad_index;
-    for (int64_t v = 0; v < V; ++v)
-        if (ptr[v + 1] < ptr[v]) goto bad_index;
-    for (int64_t jj = 0; jj < ITEMS(indices); ++jj) {
-        const int64_t j = wide ? ((const int64_t *)indices.buf)[jj]
-                               : (int64_t)((const int32_t *)indices.buf)[jj];
-        if (j < 0 || j >= N) goto bad_index;
+    int64_t largest = B == 1 ? N : 0;
+    for (int64_t b = 0; b < B && B > 1; ++b) {
+        const int64_t size = (b + 1 < B ? first[b + 1] : N) - first[b];
+        largest = size > largest ? size : largest;
     }
-    if (has_owner)
-        for (int64_t v = 0; v < V; ++v) {
-            const int64_t b = ((const int64_t *)owner.buf)[v];
-            if (b < 0 || b >= rows) goto bad_index;
-        }
-    scratch = malloc(sizeof(double) * (size_t)(2 * N * M + 2 * M + 1));
-    held = malloc((size_t)N + 1);
-    if (!scratch || !held) {
+    const int64_t width = (M + LANES - 1) / LANES * LANES;
+    scratch = malloc(sizeof(double) * (size_t)(2 * largest * width + M + 1));
+    active = malloc(sizeof(int64_t) * (size_t)(M + 1));
+    if (!scratch || !active) {
         PyErr_NoMemory();
         goto done;
     }
+    int outside = 0;
+    const int wide = indices.itemsize == 8;
     Py_BEGIN_ALLOW_THREADS;
-    expected_entropy(ptr, indices.buf, wide, data.buf, V, beliefs.buf, terms.buf, M, N,
-                     entropies.buf, has_owner ? owner.buf : NULL, p_detect, log2_miss, ln2,
-                     p_detect < 1.0, out.buf, scratch, scratch + N * M, held,
-                     scratch + 2 * N * M, scratch + 2 * N * M + M);
+    for (int64_t b = 0; b < B && !outside; ++b) {
+        const int64_t end = b + 1 < B ? first[b + 1] : N;
+        outside = expected_entropy_episode(
+            ptr, indices.buf, wide, data.buf, B == 1 ? 0 : first[b], B == 1 ? V : end - first[b],
+            first[b], end - first[b], beliefs.buf, terms.buf, M, N,
+            (const double *)entropies.buf + b * M, p_detect, log2_miss, ln2, p_detect < 1.0,
+            out.buf, scratch, scratch + largest * width, active, scratch + 2 * largest * width);
+    }
     Py_END_ALLOW_THREADS;
+    if (outside) {
+        PyErr_SetString(PyExc_ValueError,
+                        "expected_entropy: a field of view holds a node outside its episode");
+        goto done;
+    }
     Py_INCREF(Py_None);
     result = Py_None;
-    goto done;
-bad_index:
-    PyErr_SetString(PyExc_ValueError,
-                    "expected_entropy: the CSR fields of view or owner index out of range");
 done:
-    free(scratch), free(held);
+    free(scratch), free(active);
     PyBuffer_Release(&indptr), PyBuffer_Release(&indices), PyBuffer_Release(&data);
     PyBuffer_Release(&beliefs), PyBuffer_Release(&terms), PyBuffer_Release(&entropies);
-    if (has_owner) PyBuffer_Release(&owner);
-    PyBuffer_Release(&out);
+    PyBuffer_Release(&starts), PyBuffer_Release(&out);
     return result;
 }
 
@@ -323,7 +360,7 @@ done:
 
 static PyMethodDef kernel_methods[] = {
     {"expected_entropy", py_expected_entropy, METH_VARARGS,
-     "expected_entropy(indptr, indices, data, beliefs, terms, entropies, owner, p_detect, "
+     "expected_entropy(indptr, indices, data, beliefs, terms, entropies, starts, p_detect, "
      "log2_miss, ln2, out): model.expected_entropy_after_sensing into out (V, M)."},
     {"reach_max", py_reach_max, METH_VARARGS,
      "reach_max(discounts, gains, starts, out): out[k] = max_g discount[k, g] gains[g] per "

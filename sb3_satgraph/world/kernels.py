@@ -32,7 +32,7 @@ import numpy as np
 __all__ = ["available", "disabled", "expected_entropy", "reach_max"]
 
 #: ``_kernels.VERSION`` of the C file this module was written for.
-_VERSION = 2
+_VERSION = 3
 
 
 def _load() -> tuple[object | None, str]:
@@ -78,15 +78,16 @@ def expected_entropy(
     beliefs: np.ndarray,
     terms: np.ndarray,
     entropies: np.ndarray,
-    owner: np.ndarray | None,
+    starts: np.ndarray,
     p_detect: float,
     log2_miss: float,
     ln2: float,
 ) -> np.ndarray:
     """``(V, M)`` :func:`~sb3_satgraph.world.model.expected_entropy_after_sensing` from
     its prologue: ``view`` the float64 CSR fields of view, ``beliefs`` and ``terms``
-    (``-b log2 b``) ``(M, N)``, ``entropies`` ``(B, M)`` (the row of viewpoint v's
-    episode is ``owner[v]``; ``owner`` None: one row), ``log2_miss`` ``log2(1 - p)``."""
+    (``-b log2 b``) ``(M, N)``, ``entropies`` ``(B, M)`` and ``starts`` ``(B,)`` int64
+    (one episode: ``[0]``; several: episode b's nodes, which are also its viewpoints,
+    from ``starts[b]``), ``log2_miss`` ``log2(1 - p)``."""
     out = np.empty((view.shape[0], beliefs.shape[0]))
     _MODULE.expected_entropy(
         view.indptr.astype(np.int64, copy=False),
@@ -95,7 +96,7 @@ def expected_entropy(
         np.ascontiguousarray(beliefs, dtype=np.float64),
         np.ascontiguousarray(terms, dtype=np.float64),
         np.ascontiguousarray(entropies, dtype=np.float64),
-        owner,
+        starts,
         float(p_detect),
         float(log2_miss),
         float(ln2),

@@ -17,6 +17,7 @@ from sb3_satgraph.world import kernels
 from sb3_satgraph.world.segments import Segments
 
 _LN2 = math.log(2.0)
+_ONE_EPISODE = np.zeros(1, dtype=np.int64)
 
 
 def _node_sums(values: np.ndarray, segments: Segments | None) -> np.ndarray:
@@ -358,12 +359,12 @@ def expected_entropy_after_sensing(
         # The same numbers in one pass (world/kernels.py): the entropies' sums stay here,
         # so that their order is numpy's.
         if segments is None:
-            entropies, owner = terms.sum(axis=1)[None, :], None
+            entropies, starts = terms.sum(axis=1)[None, :], _ONE_EPISODE
         else:
-            entropies, owner = segments.sums(terms).T, segments.owner
+            entropies, starts = segments.sums(terms).T, segments.starts
         log2_miss = math.log2(1.0 - p_detect) if p_detect < 1.0 else 0.0
         return kernels.expected_entropy(
-            view, beliefs, terms, entropies, owner, p_detect, log2_miss, _LN2
+            view, beliefs, terms, entropies, starts, p_detect, log2_miss, _LN2
         )
     mass = np.asarray(view @ beliefs.T)  # (V, M)
     in_view = np.asarray(view @ terms.T)
