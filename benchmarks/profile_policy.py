@@ -11,8 +11,8 @@ It then splits PPO's own update (minibatches from the decoded rollout, as
 ``GraphRolloutBuffer`` hands them over) by wall-clock: assembly, layer 3's
 ``PlaceReadouts`` forward and backward, the rest of the forward and backward, clipping and
 the optimizer step. Use that split for sizes: ``torch.profiler``'s per-operator times
-inflated the place-sized operators two- to threefold against it on an AMD EPYC (session
-9), so its table is for ranking operators.
+inflated the place-sized operators two- to threefold against it on an AMD EPYC, so its
+table is for ranking operators.
 """
 
 from __future__ import annotations
