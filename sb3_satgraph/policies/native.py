@@ -40,16 +40,16 @@ runs ``torch.library.opcheck`` on each op.
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import dataclasses
 import math
-import os
 import warnings
-from collections.abc import Iterator
 from typing import NamedTuple
 
 import torch as th
+
+from sb3_satgraph import native_switch
+from sb3_satgraph.native_switch import disabled
 
 __all__ = [
     "Minibatch",
@@ -325,23 +325,13 @@ def _load() -> tuple[_Library | None, str]:
 
 
 _LIBRARY, _LOAD_PROBLEM = _load()
-_enabled = os.environ.get("SATGRAPH_NATIVE", "1") != "0"
 
 
 def available() -> bool:
-    """Whether the kernels were built, load, suit this CPU and are switched on."""
-    return _LIBRARY is not None and _enabled
-
-
-@contextlib.contextmanager
-def disabled() -> Iterator[None]:
-    """Run the PyTorch path inside the block (for comparisons and tests)."""
-    global _enabled
-    saved, _enabled = _enabled, False
-    try:
-        yield
-    finally:
-        _enabled = saved
+    """Whether the kernels were built, load, suit this CPU and are switched on
+    (:mod:`sb3_satgraph.native_switch`; :func:`disabled` runs the PyTorch path for a
+    block)."""
+    return _LIBRARY is not None and native_switch.enabled()
 
 
 def _kernels() -> _Library:
@@ -366,7 +356,7 @@ def unusable_reason(
     """
     if _LIBRARY is None:
         return _LOAD_PROBLEM
-    if not _enabled:
+    if not native_switch.enabled():
         return "the native kernels are switched off (SATGRAPH_NATIVE=0 or native.disabled())"
     if heads != 1:
         return f"the attention has {heads} heads; the native kernels fuse one"

@@ -8,11 +8,13 @@
  * built. Hence no FMA contraction and no fast-math (setup.py compiles this file with
  * -ffp-contract=off), the sums run in the order scipy's CSR product runs them, and the
  * logarithm is libm's, as scipy.special.entr's is. What the kernels save is the numpy
- * path's temporaries and calls, and the work on beliefs a viewpoint does not see:
- * a zero term leaves a sum of non-negative terms unchanged, so it is skipped.
+ * path's temporaries and calls, the work on target slots with no belief mass in an
+ * episode (their sums are +0 everywhere), and, for reach_gain, the products that cannot
+ * be the maximum.
  *
- * Arrays come through the buffer protocol (numpy arrays, C-contiguous, float64 or int64,
- * indices also int32), checked here; the arithmetic runs without the GIL.
+ * Arrays come through the buffer protocol (numpy arrays, C-contiguous: float64, int64
+ * (indices also int32), uint16 hop counts), checked here; the arithmetic runs without
+ * the GIL.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>

@@ -22,12 +22,12 @@ than this file (its ``VERSION``) is refused with a ``RuntimeWarning``.
 
 from __future__ import annotations
 
-import contextlib
-import os
 import warnings
-from collections.abc import Iterator
 
 import numpy as np
+
+from sb3_satgraph import native_switch
+from sb3_satgraph.native_switch import disabled
 
 __all__ = ["available", "disabled", "expected_entropy", "reach_max"]
 
@@ -54,23 +54,13 @@ def _load() -> tuple[object | None, str]:
 
 
 _MODULE, LOAD_PROBLEM = _load()
-_enabled = os.environ.get("SATGRAPH_NATIVE", "1") != "0"
 
 
 def available() -> bool:
-    """Whether the kernels were built, load and are switched on."""
-    return _MODULE is not None and _enabled
-
-
-@contextlib.contextmanager
-def disabled() -> Iterator[None]:
-    """Run the numpy path inside the block (for comparisons and tests)."""
-    global _enabled
-    saved, _enabled = _enabled, False
-    try:
-        yield
-    finally:
-        _enabled = saved
+    """Whether the kernels were built, load and are switched on
+    (:mod:`sb3_satgraph.native_switch`; :func:`disabled` runs the numpy path for a
+    block)."""
+    return _MODULE is not None and native_switch.enabled()
 
 
 def expected_entropy(
