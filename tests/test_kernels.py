@@ -73,6 +73,11 @@ def test_expected_entropy_is_the_numpy_paths_bit_for_bit(p_detect):
             slow = model.expected_entropy_after_sensing(beliefs, view, p_detect)
         assert _same_bits(fast, slow)
         assert (fast[:, -1] == 0).all()  # the all-zero row
+    no_beliefs = np.zeros((0, 12))
+    assert model.expected_entropy_after_sensing(no_beliefs, _views(rng, 12), p_detect).shape == (
+        12,
+        0,
+    )
 
 
 @needs_kernels

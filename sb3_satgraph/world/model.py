@@ -355,7 +355,7 @@ def expected_entropy_after_sensing(
     """
     terms = special.entr(beliefs) / _LN2  # (M, N), -b log2 b
     view = fov_matrix.astype(np.float64, copy=False)
-    if kernels.available():
+    if kernels.available() and beliefs.dtype == np.float64 and view.dtype == np.float64:
         # The same numbers in one pass (world/kernels.py): the entropies' sums stay here,
         # so that their order is numpy's.
         if segments is None:
