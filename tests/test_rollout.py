@@ -237,6 +237,9 @@ def test_rollout_beats_a_clearly_bad_move():
         ("rollout:width=3", "unknown option"),
         ("rollout:samples", "key=value"),
         ("rollout:margin=1e400", "margin must be"),
+        ("rollout:refine=-1", "refine must be an int in"),
+        ("rollout:refine=1.5", "refine must be an int in"),
+        ("rollout:refine=17", "refine must be an int in"),
     ],
 )
 def test_rollout_options_are_checked(spec, message):
@@ -310,6 +313,59 @@ def test_rollout_over_goals_is_reproducible_and_valid():
         return actions
 
     assert play() == play()
+
+
+def test_close_is_a_paired_lead_under_two_standard_errors():
+    from sb3_satgraph.baselines.rollout import _close
+
+    rng = np.random.default_rng(0)
+    noise = rng.normal(size=16)
+    clear = np.stack([noise, noise + 1.0, noise + 2.0])  # the same lead in every future
+    assert not _close(clear)
+    tied = np.stack([noise, noise + rng.normal(scale=1.0, size=16)])
+    assert _close(tied) == (
+        (tied[1] - tied[0]).mean() < 2.0 * (tied[1] - tied[0]).std(ddof=1) / 4.0
+    )
+    assert not _close(np.stack([noise, noise]))  # the same cost in every future: certain
+    assert _close(np.stack([noise, noise[::-1]]))  # no lead on average, uncertain
+    assert not _close(noise[None])  # one candidate: nothing to choose
+    assert not _close(clear[:, :1])  # one future: exact costs
+
+
+def test_refine_draws_more_futures_only_where_the_choice_is_close():
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=(2, 5), max_steps=40)
+    obs, info = env.reset(seed=5)
+    for _ in range(12):
+        obs, _, _, _, info = env.step(int(np.flatnonzero(obs["action_mask"])[0]))
+    agent = make_baseline("rollout:goals=3:horizon=10:samples=4:refine=3")
+    agent.reset(env, 2)
+    calls = []
+    move_costs = agent.move_costs
+
+    def counted():
+        result = move_costs()
+        calls.append(result[1])
+        return result
+
+    agent.move_costs = counted
+    rounds = []
+    for _ in range(25):
+        calls.clear()
+        action = agent.act(obs, info)
+        assert obs["action_mask"][action]
+        if calls:
+            from sb3_satgraph.baselines.rollout import _close
+
+            pooled = np.concatenate(calls, axis=1)
+            # Another round exactly while the pooled costs so far are close, at most 3.
+            for k in range(1, len(calls)):
+                assert _close(np.concatenate(calls[:k], axis=1))
+            assert len(calls) == 4 or not _close(pooled)
+            rounds.append(len(calls))
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    assert max(rounds) > 1 and min(rounds) == 1  # some decisions were close, some not
 
 
 def test_rollout_goals_option_is_checked():

@@ -42,6 +42,10 @@ MAX_HORIZON = 10_000
 HIDDEN = ("expected", "sampled")
 #: Which rules propose the candidate goals (``goals > 0``).
 RULES = ("greedy", "mixed")
+#: ``refine``: a lead under this many standard errors is close.
+CLOSE = 2.0
+#: ``refine``'s bound (each round costs one more set of futures).
+MAX_REFINE = 16
 #: ``rules="mixed"``: the other rules' (search weight, track weight, hop exponent); each
 #: proposes its best goal, scored ``gain / hops ** exponent``.
 MIXED_RULES = ((1.0, 1.0, 0.5), (1.0, 1.0, 0.0), (0.0, 1.0, 1.0), (1.0, 0.0, 1.0))
@@ -83,6 +87,11 @@ class RolloutAgent(Agent):
         the best goal of each rule of :data:`MIXED_RULES` (farther goals of larger gain,
         the largest gain anywhere, tracking alone, searching alone), so the futures
         choose between plans that differ, not between neighbouring nodes.
+    refine : int
+        More futures only where the choice is close: while the best candidate's paired
+        lead over the runner-up is under :data:`CLOSE` standard errors, draw another
+        ``samples`` futures for every candidate (fresh draws, shared by the candidates),
+        at most ``refine`` times. 0 (the default) decides on the first ``samples``.
     """
 
     name = "rollout"
@@ -98,7 +107,15 @@ class RolloutAgent(Agent):
         hidden: str = "expected",
         goals: int = 0,
         rules: str = "greedy",
+        refine: int = 0,
     ) -> None:
+        if (
+            isinstance(refine, bool)
+            or not isinstance(refine, (int, np.integer))
+            or not 0 <= refine <= MAX_REFINE
+        ):
+            raise ValueError(f"refine must be an int in [0, {MAX_REFINE}], got {refine!r}")
+        self.refine = int(refine)
         if rules not in RULES:
             raise ValueError(f"rules must be one of {', '.join(RULES)}, got {rules!r}")
         self.rules = rules
@@ -257,6 +274,13 @@ class RolloutAgent(Agent):
         if world.action_mask().sum() <= 1:
             return self._random_valid_move()  # nothing to choose
         candidates, costs, base_choice = self.move_costs()
+        for _ in range(self.refine):
+            if not _close(costs):
+                break
+            more_candidates, more, _ = self.move_costs()
+            if not np.array_equal(more_candidates, candidates):
+                break  # the candidates come from the world alone; kept as a guard
+            costs = np.concatenate([costs, more], axis=1)
         mean = costs.mean(axis=1)
         best = int(np.flatnonzero(mean <= mean.min() + 1e-9)[0])
         choice = int(candidates[best])
@@ -304,6 +328,18 @@ class OracleRolloutAgent(RolloutAgent):
             ),
             0.0,
         )
+
+
+def _close(costs: np.ndarray) -> bool:
+    """Whether the lowest mean cost leads the runner-up by under :data:`CLOSE` standard
+    errors of their paired difference (``costs``: ``(candidates, samples)``). A lead
+    that is the same in every future is certain, never close."""
+    if costs.shape[0] < 2 or costs.shape[1] < 2:
+        return False
+    order = np.argsort(costs.mean(axis=1), kind="stable")
+    lead = costs[order[1]] - costs[order[0]]
+    spread = lead.std(ddof=1) / np.sqrt(len(lead))
+    return bool(lead.mean() < CLOSE * spread)
 
 
 def parse_options(text: str) -> dict[str, Any]:
