@@ -1,5 +1,6 @@
 """Environment steps per second (15x15 cluttered, sat, 6 targets, random valid actions,
-observation built every step, one process; then 21x21, a PRM and the ROS building map),
+observation built every step, one process; then 21x21, a PRM, the ROS building map and
+the 4-robot team env of ``team-21`` with and without the channels' C kernels),
 then the batched env (:class:`~sb3_satgraph.envs.SATGraphVecEnv`) at B = 1, 8, 64, 256
 beside the single env, with the thesis observation and with the shipped models' three
 channels.
@@ -113,6 +114,53 @@ def batched_section(steps: int, batch_sizes: list[int]) -> None:
             )
 
 
+#: The team set-up of ``team-21`` with the team model's observation.
+TEAM = dict(
+    num_robots=4,
+    grid_size=21,
+    obstacles="cluttered",
+    num_targets=(10, 20),
+    max_steps=500,
+    observation_channels=THREE_CHANNELS,
+    team_aware_channels=True,
+)
+
+
+def bench_team(steps: int, seed: int = 0) -> float:
+    """Team steps per second (one step moves every robot and builds every robot's
+    observation) of ``SATGraphTeamEnv(**TEAM)`` under random valid actions."""
+    from sb3_satgraph.envs import SATGraphTeamEnv
+
+    env = SATGraphTeamEnv(**TEAM)
+    rng = np.random.default_rng(seed)
+    observations, _ = env.reset(seed=seed)
+    start = time.perf_counter()
+    for _ in range(steps):
+        actions = {
+            agent: int(rng.choice(np.flatnonzero(obs["action_mask"])))
+            for agent, obs in observations.items()
+        }
+        observations, _, terminations, truncations, _ = env.step(actions)
+        if any(terminations.values()) or any(truncations.values()):
+            observations, _ = env.reset()
+    return steps / (time.perf_counter() - start)
+
+
+def team_section(steps: int) -> None:
+    """The team env with and without the channels' C kernels (the same numbers)."""
+    from sb3_satgraph.world import kernels
+
+    team_steps = max(50, steps // 100)
+    fast = bench_team(team_steps)
+    with kernels.disabled():
+        slow = bench_team(team_steps)
+    print(
+        f"team env, 4 robots, 21x21 cluttered, 10-20 targets, team-aware channels: "
+        f"{fast:,.0f} team steps/s with the C kernels, {slow:,.0f} with numpy "
+        f"(x{fast / slow:.2f}; {team_steps} steps each)"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -142,6 +190,7 @@ def main() -> None:
         building = dict(obstacles=str(BUILDING_MAP), resolution=1.5, sensor_range=2.2)
         rate = bench_env(args.steps // 2, task="sat", num_targets=6, **building)
         print(f"env  ROS building map, 6 targets    : {rate:10,.0f} steps/s (one process)")
+        team_section(args.steps)
     if batch_sizes:
         batched_section(args.steps, batch_sizes)
 
