@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from scipy import special
 
 import sb3_satgraph  # noqa: F401  (registers the envs)
 from sb3_satgraph.baselines import GreedyAgent
@@ -98,6 +99,33 @@ def test_expected_entropy_on_a_segmented_axis_is_the_numpy_paths(p_detect):
     with kernels.disabled():
         slow = model.information_gains(beliefs, views, p_detect, entropies, segments)
     assert _same_bits(fast, slow)
+
+
+@needs_kernels
+def test_entropy_terms_and_fused_gains_are_the_numpy_paths():
+    rng = np.random.default_rng(5)
+    beliefs = _beliefs(rng, 6, 50)
+    ends = np.array([[0.0, 1.0, 1e-300, 5e-324, 0.5]])  # 0, log(1), tiny, subnormal
+    for probabilities in (beliefs, ends):
+        expected = special.entr(probabilities) / np.log(2.0)
+        assert _same_bits(kernels.entropy_terms(probabilities, np.log(2.0)), expected)
+    with pytest.raises(ValueError, match="out must be as large as beliefs"):
+        kernels._MODULE.entropy_terms(beliefs, 0.69, np.empty(3))
+    # information_gains on one episode, fused into the kernel (gains_from), as greedy's.
+    view = _views(rng, 50)
+    for p_detect in (1.0, 0.6):
+        fast = model.information_gains(beliefs, view, p_detect)
+        with kernels.disabled():
+            slow = model.information_gains(beliefs, view, p_detect)
+        assert _same_bits(fast, slow)
+        assert (fast >= -1e-12).all()  # normalised beliefs lose no information
+    # The fused form is gains_from minus the expectation for every row, all-zero ones too.
+    terms = special.entr(beliefs) / np.log(2.0)
+    entropies, starts = terms.sum(axis=1)[None, :], np.zeros(1, np.int64)
+    arguments = (view, beliefs, terms, entropies, starts, 0.6, np.log2(0.4), np.log(2.0))
+    gains_from = rng.random((1, beliefs.shape[0]))
+    fused = kernels.expected_entropy(*arguments, gains_from=gains_from)
+    assert _same_bits(fused, gains_from - kernels.expected_entropy(*arguments))
 
 
 def _graph(grid_size: int = 11, seed: int = 0):

@@ -24,7 +24,7 @@
 #include <string.h>
 
 /* Bumped whenever a function's arguments or meaning change: kernels.py refuses a stale build. */
-#define KERNELS_VERSION 3
+#define KERNELS_VERSION 4
 
 /* scipy.special.entr for a probability: -x log x, 0 at 0. */
 static inline double entr(double x)
@@ -58,17 +58,19 @@ static inline double expected_after(double mass, double in_view, double entropy,
  *   z = clip(1 - p mass, 0, 1),
  *   E = (H - p in_view) - entr(z) / ln2 [- ((1 - p) mass) log2(1 - p) where p < 1],
  *   out[v, m] = max(E, 0),
- * with H = entropies[m]. A belief with no mass in the episode has mass and in_view +0 at
- * every viewpoint, so its value is computed once. Returns 1 where a view holds a node
- * outside the episode (nothing is read through it), else 0. Scratch: b_t, t_t
- * (n * padded A), active (M), fixed (M). */
+ * with H = entropies[m]; with gains_from (not NULL), out[v, m] = gains_from[m] - max(E, 0)
+ * instead (model.information_gains). A belief with no mass in the episode has mass and
+ * in_view +0 at every viewpoint, so its value is computed once. Returns 1 where a view
+ * holds a node outside the episode (nothing is read through it), else 0. Scratch: b_t,
+ * t_t (n * padded A), active (M), fixed (M). */
 static int expected_entropy_episode(const int64_t *indptr, const void *indices, int wide,
                                     const double *data, int64_t first_view, int64_t num_views,
                                     int64_t first_node, int64_t n, const double *beliefs,
                                     const double *terms, int64_t M, int64_t node_stride,
                                     const double *entropies, double p_detect, double log2_miss,
-                                    double ln2, int miss_term, double *out, double *b_t,
-                                    double *t_t, int64_t *active, double *fixed)
+                                    double ln2, int miss_term, const double *gains_from,
+                                    double *out, double *b_t, double *t_t, int64_t *active,
+                                    double *fixed)
 {
     int64_t A = 0;
     for (int64_t m = 0; m < M; ++m) {
@@ -77,8 +79,10 @@ static int expected_entropy_episode(const int64_t *indptr, const void *indices, 
         while (j < n && row[j] == 0.0) ++j;
         if (j < n)
             active[A++] = m;
-        else
+        else {
             fixed[m] = expected_after(0.0, 0.0, entropies[m], p_detect, log2_miss, ln2, miss_term);
+            if (gains_from) fixed[m] = gains_from[m] - fixed[m];
+        }
     }
     /* (n, width) copies, so that one node's active beliefs are adjacent; the lanes past A
      * hold zeros (their sums are not read). */
@@ -116,8 +120,9 @@ static int expected_entropy_episode(const int64_t *indptr, const void *indices, 
             const double mass[LANES] = {m0, m1, m2, m3}, in_view[LANES] = {i0, i1, i2, i3};
             for (int64_t lane = 0; lane < LANES && a0 + lane < A; ++lane) {
                 const int64_t m = active[a0 + lane];
-                row[m] = expected_after(mass[lane], in_view[lane], entropies[m], p_detect,
-                                        log2_miss, ln2, miss_term);
+                const double expected = expected_after(mass[lane], in_view[lane], entropies[m],
+                                                       p_detect, log2_miss, ln2, miss_term);
+                row[m] = gains_from ? gains_from[m] - expected : expected;
             }
         }
     }
@@ -201,14 +206,15 @@ static int get_array(PyObject *object, Py_buffer *view, char kind, int writable,
 static PyObject *py_expected_entropy(PyObject *self, PyObject *args)
 {
     PyObject *o_indptr, *o_indices, *o_data, *o_beliefs, *o_terms, *o_entropies, *o_starts,
-        *o_out;
+        *o_out, *o_gains_from = Py_None;
     double p_detect, log2_miss, ln2;
-    if (!PyArg_ParseTuple(args, "OOOOOOOdddO:expected_entropy", &o_indptr, &o_indices, &o_data,
-                          &o_beliefs, &o_terms, &o_entropies, &o_starts, &p_detect, &log2_miss,
-                          &ln2, &o_out))
+    if (!PyArg_ParseTuple(args, "OOOOOOOdddO|O:expected_entropy", &o_indptr, &o_indices,
+                          &o_data, &o_beliefs, &o_terms, &o_entropies, &o_starts, &p_detect,
+                          &log2_miss, &ln2, &o_out, &o_gains_from))
         return NULL;
     Py_buffer indptr = {0}, indices = {0}, data = {0}, beliefs = {0}, terms = {0},
-              entropies = {0}, starts = {0}, out = {0};
+              entropies = {0}, starts = {0}, out = {0}, gains_from = {0};
+    const int has_gains_from = o_gains_from != Py_None;
     PyObject *result = NULL;
     double *scratch = NULL;
     int64_t *active = NULL;
@@ -219,7 +225,8 @@ static PyObject *py_expected_entropy(PyObject *self, PyObject *args)
         get_array(o_terms, &terms, 'd', 0, 0, "terms") ||
         get_array(o_entropies, &entropies, 'd', 0, 0, "entropies") ||
         get_array(o_starts, &starts, 'l', 0, 0, "starts") ||
-        get_array(o_out, &out, 'd', 1, 0, "out"))
+        get_array(o_out, &out, 'd', 1, 0, "out") ||
+        (has_gains_from && get_array(o_gains_from, &gains_from, 'd', 0, 0, "gains_from")))
         goto done;
     const int64_t V = ITEMS(indptr) - 1, B = ITEMS(starts);
     const int64_t M = beliefs.ndim == 2 ? beliefs.shape[0] : 0;
@@ -229,14 +236,15 @@ static PyObject *py_expected_entropy(PyObject *self, PyObject *args)
      * starts[b] .. starts[b + 1] - 1 (the batched world's axis). */
     int ok = V >= 0 && beliefs.ndim == 2 && ITEMS(terms) == M * N && ITEMS(out) == V * M &&
              ITEMS(indices) == ITEMS(data) && B >= 1 && ITEMS(entropies) == B * M &&
-             (B == 1 || V == N) && ptr[0] == 0 && ptr[V] == ITEMS(indices) && first[0] == 0;
+             (B == 1 || V == N) && ptr[0] == 0 && ptr[V] == ITEMS(indices) && first[0] == 0 &&
+             (!has_gains_from || ITEMS(gains_from) == B * M);
     for (int64_t b = 1; ok && b < B; ++b) ok = first[b] >= first[b - 1] && first[b] <= N;
     for (int64_t v = 0; ok && v < V; ++v) ok = ptr[v + 1] >= ptr[v];
     if (!ok) {
         PyErr_SetString(PyExc_ValueError,
                         "expected_entropy: the arrays disagree (indptr V + 1 from 0 to nnz, "
                         "beliefs and terms (M, N), entropies (B, M), B increasing starts from 0 "
-                        "with V = N where B > 1, out (V, M))");
+                        "with V = N where B > 1, out (V, M), gains_from (B, M))");
         goto done;
     }
     int64_t largest = B == 1 ? N : 0;
@@ -260,7 +268,8 @@ static PyObject *py_expected_entropy(PyObject *self, PyObject *args)
             ptr, indices.buf, wide, data.buf, B == 1 ? 0 : first[b], B == 1 ? V : end - first[b],
             first[b], end - first[b], beliefs.buf, terms.buf, M, N,
             (const double *)entropies.buf + b * M, p_detect, log2_miss, ln2, p_detect < 1.0,
-            out.buf, scratch, scratch + largest * width, active, scratch + 2 * largest * width);
+            has_gains_from ? (const double *)gains_from.buf + b * M : NULL, out.buf, scratch,
+            scratch + largest * width, active, scratch + 2 * largest * width);
     }
     Py_END_ALLOW_THREADS;
     if (outside) {
@@ -275,6 +284,36 @@ done:
     PyBuffer_Release(&indptr), PyBuffer_Release(&indices), PyBuffer_Release(&data);
     PyBuffer_Release(&beliefs), PyBuffer_Release(&terms), PyBuffer_Release(&entropies);
     PyBuffer_Release(&starts), PyBuffer_Release(&out);
+    if (has_gains_from) PyBuffer_Release(&gains_from);
+    return result;
+}
+
+/* out = entr(beliefs) / ln2, element by element (scipy.special.entr(b) / ln2): the
+ * entropy terms -b log2 b, 0 where b is 0. */
+static PyObject *py_entropy_terms(PyObject *self, PyObject *args)
+{
+    PyObject *o_beliefs, *o_out;
+    double ln2;
+    if (!PyArg_ParseTuple(args, "OdO:entropy_terms", &o_beliefs, &ln2, &o_out)) return NULL;
+    Py_buffer beliefs = {0}, out = {0};
+    PyObject *result = NULL;
+    if (get_array(o_beliefs, &beliefs, 'd', 0, 0, "beliefs") ||
+        get_array(o_out, &out, 'd', 1, 0, "out"))
+        goto done;
+    if (ITEMS(out) != ITEMS(beliefs)) {
+        PyErr_SetString(PyExc_ValueError, "entropy_terms: out must be as large as beliefs");
+        goto done;
+    }
+    const double *b = beliefs.buf;
+    double *t = out.buf;
+    const int64_t count = ITEMS(beliefs);
+    Py_BEGIN_ALLOW_THREADS;
+    for (int64_t k = 0; k < count; ++k) t[k] = b[k] == 0.0 ? 0.0 : entr(b[k]) / ln2;
+    Py_END_ALLOW_THREADS;
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    PyBuffer_Release(&beliefs), PyBuffer_Release(&out);
     return result;
 }
 
@@ -363,7 +402,10 @@ done:
 static PyMethodDef kernel_methods[] = {
     {"expected_entropy", py_expected_entropy, METH_VARARGS,
      "expected_entropy(indptr, indices, data, beliefs, terms, entropies, starts, p_detect, "
-     "log2_miss, ln2, out): model.expected_entropy_after_sensing into out (V, M)."},
+     "log2_miss, ln2, out[, gains_from]): model.expected_entropy_after_sensing into out "
+     "(V, M), or gains_from[episode, m] minus it (model.information_gains)."},
+    {"entropy_terms", py_entropy_terms, METH_VARARGS,
+     "entropy_terms(beliefs, ln2, out): out = scipy.special.entr(beliefs) / ln2."},
     {"reach_max", py_reach_max, METH_VARARGS,
      "reach_max(discounts, gains, starts, out): out[k] = max_g discount[k, g] gains[g] per "
      "graph."},

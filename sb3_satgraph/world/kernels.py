@@ -29,10 +29,10 @@ import numpy as np
 from sb3_satgraph import native_switch
 from sb3_satgraph.native_switch import disabled
 
-__all__ = ["available", "disabled", "expected_entropy", "reach_max"]
+__all__ = ["available", "disabled", "entropy_terms", "expected_entropy", "reach_max"]
 
 #: ``_kernels.VERSION`` of the C file this module was written for.
-_VERSION = 3
+_VERSION = 4
 
 
 def _load() -> tuple[object | None, str]:
@@ -63,6 +63,14 @@ def available() -> bool:
     return _MODULE is not None and native_switch.enabled()
 
 
+def entropy_terms(beliefs: np.ndarray, ln2: float) -> np.ndarray:
+    """``scipy.special.entr(beliefs) / ln2`` of float64 ``beliefs``, the same numbers."""
+    beliefs = np.ascontiguousarray(beliefs)
+    out = np.empty_like(beliefs)
+    _MODULE.entropy_terms(beliefs, float(ln2), out)
+    return out
+
+
 def expected_entropy(
     view,
     beliefs: np.ndarray,
@@ -72,14 +80,17 @@ def expected_entropy(
     p_detect: float,
     log2_miss: float,
     ln2: float,
+    gains_from: np.ndarray | None = None,
 ) -> np.ndarray:
     """``(V, M)`` :func:`~sb3_satgraph.world.model.expected_entropy_after_sensing` from
     its prologue: ``view`` the float64 CSR fields of view, ``beliefs`` and ``terms``
     (``-b log2 b``) ``(M, N)``, ``entropies`` ``(B, M)`` and ``starts`` ``(B,)`` int64
     (one episode: ``[0]``; several: episode b's nodes, which are also its viewpoints,
-    from ``starts[b]``), ``log2_miss`` ``log2(1 - p)``."""
+    from ``starts[b]``), ``log2_miss`` ``log2(1 - p)``. With ``gains_from`` ``(B, M)``,
+    ``gains_from[episode, m]`` minus that instead
+    (:func:`~sb3_satgraph.world.model.information_gains`)."""
     out = np.empty((view.shape[0], beliefs.shape[0]))
-    _MODULE.expected_entropy(
+    arguments = [
         view.indptr.astype(np.int64, copy=False),
         view.indices,
         view.data,
@@ -91,7 +102,10 @@ def expected_entropy(
         float(log2_miss),
         float(ln2),
         out,
-    )
+    ]
+    if gains_from is not None:
+        arguments.append(np.ascontiguousarray(gains_from, dtype=np.float64))
+    _MODULE.expected_entropy(*arguments)
     return out
 
 

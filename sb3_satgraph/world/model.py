@@ -323,6 +323,35 @@ def update_segmented_beliefs(
     return changed, entropies
 
 
+def _kernels_take(beliefs: np.ndarray, view: sp.spmatrix) -> bool:
+    """Whether the C kernels compute the closed form below (world/kernels.py): built,
+    switched on, and the numpy path's float64."""
+    return kernels.available() and beliefs.dtype == np.float64 and view.dtype == np.float64
+
+
+def _kernel_expectations(
+    beliefs: np.ndarray,
+    view: sp.spmatrix,
+    p_detect: float,
+    segments: Segments | None,
+    belief_entropies: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`expected_entropy_after_sensing` in C, the same numbers; with
+    ``belief_entropies``, :func:`information_gains` (those minus it). The entropies' sums
+    stay in numpy, so that their order is numpy's."""
+    terms = kernels.entropy_terms(beliefs, _LN2)
+    if segments is None:
+        entropies, starts = terms.sum(axis=1)[None, :], _ONE_EPISODE
+        gains_from = None if belief_entropies is None else belief_entropies[None, :]
+    else:
+        entropies, starts = segments.sums(terms).T, segments.starts
+        gains_from = None if belief_entropies is None else belief_entropies.T
+    log2_miss = math.log2(1.0 - p_detect) if p_detect < 1.0 else 0.0
+    return kernels.expected_entropy(
+        view, beliefs, terms, entropies, starts, p_detect, log2_miss, _LN2, gains_from
+    )
+
+
 def expected_entropy_after_sensing(
     beliefs: np.ndarray,
     fov_matrix: sp.spmatrix,
@@ -353,19 +382,10 @@ def expected_entropy_after_sensing(
     numpy.ndarray
         ``(V, M)`` expected entropies.
     """
-    terms = special.entr(beliefs) / _LN2  # (M, N), -b log2 b
     view = fov_matrix.astype(np.float64, copy=False)
-    if kernels.available() and beliefs.dtype == np.float64 and view.dtype == np.float64:
-        # The same numbers in one pass (world/kernels.py): the entropies' sums stay here,
-        # so that their order is numpy's.
-        if segments is None:
-            entropies, starts = terms.sum(axis=1)[None, :], _ONE_EPISODE
-        else:
-            entropies, starts = segments.sums(terms).T, segments.starts
-        log2_miss = math.log2(1.0 - p_detect) if p_detect < 1.0 else 0.0
-        return kernels.expected_entropy(
-            view, beliefs, terms, entropies, starts, p_detect, log2_miss, _LN2
-        )
+    if _kernels_take(beliefs, view):
+        return _kernel_expectations(beliefs, view, p_detect, segments)
+    terms = special.entr(beliefs) / _LN2  # (M, N), -b log2 b
     mass = np.asarray(view @ beliefs.T)  # (V, M)
     in_view = np.asarray(view @ terms.T)
     z = np.clip(1.0 - p_detect * mass, 0.0, 1.0)
@@ -445,7 +465,10 @@ def information_gains(
     batched greedy planner, per future). ``segments``: as in :func:`viewpoint_gains`."""
     if belief_entropies is None:
         belief_entropies = belief_entropy(beliefs, segments)
-    expected = expected_entropy_after_sensing(beliefs, fov_matrix, p_detect, segments)
+    view = fov_matrix.astype(np.float64, copy=False)
+    if _kernels_take(beliefs, view):
+        return _kernel_expectations(beliefs, view, p_detect, segments, belief_entropies)
+    expected = expected_entropy_after_sensing(beliefs, view, p_detect, segments)
     if segments is None:
         return belief_entropies[None, :] - expected
     return belief_entropies.T[segments.owner] - expected
