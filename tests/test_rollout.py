@@ -13,6 +13,7 @@ from sb3_satgraph.baselines.greedy import greedy_moves
 from sb3_satgraph.world.futures import (
     FutureBatch,
     FutureSimulator,
+    UndiscoveredPosterior,
     num_targets_posterior,
     sample_futures,
 )
@@ -113,6 +114,27 @@ def test_sample_futures_draw_from_the_knowledge_only(rng):
         assert (world.beliefs[row, futures.targets[:, slot]] > 0).all()
     hidden = futures.present & ~futures.known
     assert (world.search_entropy[futures.targets[hidden]] > 0).all()
+
+
+def test_sample_futures_draw_the_undiscovered_from_the_posterior_when_given():
+    world = make_world(1, task="sat", grid_size=9, num_targets=(1, 6))
+    posterior = UndiscoveredPosterior(world.config, world.graph, world.fov_dense)
+    posterior.start(world.robots)
+    # A posterior sure of where an undiscovered target would be, and that a target is
+    # all but certainly found by now: the futures hold the fewest targets the prior allows.
+    assert world.n_discovered == 0
+    node = int(np.flatnonzero(world.search_entropy == 0)[0])  # the search map says no
+    posterior.belief = np.eye(world.graph.num_nodes)[node]
+    posterior.still_hidden = 1e-12
+    arguments = (world.config, 0, world.robot, world.search_entropy, world.beliefs, world.known)
+    futures = sample_futures(*arguments, 100, np.random.default_rng(0), undiscovered=posterior)
+    hidden = futures.present & ~futures.known
+    assert (futures.targets[hidden] == node).all()
+    assert (futures.present.sum(axis=1) == 1).all() and hidden.sum() == 100
+    expected = sample_futures(
+        *arguments, 1, np.random.default_rng(0), hidden_targets=False, undiscovered=posterior
+    )
+    np.testing.assert_array_equal(expected.hidden_belief[0], posterior.belief)
 
 
 def _greedy_choices(env, obs, info) -> set[int]:
@@ -240,6 +262,7 @@ def test_rollout_beats_a_clearly_bad_move():
         ("rollout:refine=-1", "refine must be an int in"),
         ("rollout:refine=1.5", "refine must be an int in"),
         ("rollout:refine=17", "refine must be an int in"),
+        ("rollout:undiscovered='belief'", "undiscovered must be one of"),
     ],
 )
 def test_rollout_options_are_checked(spec, message):
@@ -407,3 +430,77 @@ def test_the_oracle_rollout_plays_futures_of_the_true_targets():
         agent.reset(moved, 9)
         decisions.add(agent.act(obs, info))
     assert len(decisions) > 1
+
+
+def test_the_undiscovered_posterior_starts_after_the_reset_sensing():
+    world = make_world(0, task="sat", grid_size=9, num_targets=2)
+    posterior = UndiscoveredPosterior(world.config, world.graph, world.fov_dense)
+    posterior.start(world.robots)
+    in_view = world.fov_dense[world.robot]
+    n = world.graph.num_nodes
+    assert posterior.still_hidden == pytest.approx(1.0 - in_view.sum() / n)
+    assert (posterior.belief[in_view] == 0).all()
+    np.testing.assert_allclose(posterior.belief[~in_view], 1.0 / (~in_view).sum())
+
+
+def test_the_undiscovered_posterior_is_where_undetected_targets_really_are():
+    # 10,000 independent targets of one episode: those the robot has not detected yet
+    # are samples of the posterior, and their share is still_hidden. Targets moving every
+    # step (n_vel=1) make a posterior without the prediction, or with a stale view, wrong.
+    world = make_world(3, task="sat", grid_size=9, obstacles="empty", num_targets=10_000, n_vel=1)
+    posterior = UndiscoveredPosterior(world.config, world.graph, world.fov_dense)
+    posterior.start(world.robots)
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        world.step(random_valid_action(world.action_mask(), rng))
+        posterior.advance(world.robots)
+    assert posterior.t == world.t
+    hidden = ~world.known
+    share = hidden.mean()
+    assert 0.2 < share < 0.9  # the check below means something
+    assert abs(posterior.still_hidden - share) < 4 * np.sqrt(share * (1 - share) / hidden.size)
+    counts = np.bincount(world.targets[hidden], minlength=world.graph.num_nodes)
+    assert 0.5 * np.abs(counts / counts.sum() - posterior.belief).sum() < 0.06
+    assert posterior.belief.sum() == pytest.approx(1.0)
+
+
+def _posterior_game(env, agent, steps, trap_at=None):
+    obs, info = env.reset(seed=4)
+    agent.reset(env, 9)
+    actions = []
+    for step in range(steps):
+        if step == trap_at:
+            true_targets, env.world.targets = env.world.targets, _Trap()
+            try:
+                actions.append(agent.act(obs, info))
+            finally:
+                env.world.targets = true_targets
+        else:
+            actions.append(agent.act(obs, info))
+        obs, _, _, _, info = env.step(actions[-1])
+    return actions
+
+
+def test_rollout_on_the_posterior_never_reads_the_true_targets_and_is_reproducible():
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=(1, 6), max_steps=60)
+    options = dict(samples=4, horizon=8, undiscovered="posterior", hidden="sampled")
+    plain = _posterior_game(env, RolloutAgent(**options), 14)
+    assert _posterior_game(env, RolloutAgent(**options), 14, trap_at=13) == plain
+    expected = _posterior_game(
+        env, RolloutAgent(samples=4, horizon=8, undiscovered="posterior"), 14
+    )
+    assert expected == _posterior_game(
+        env, RolloutAgent(samples=4, horizon=8, undiscovered="posterior"), 14
+    )
+
+
+def test_rollout_on_the_posterior_must_act_at_every_step():
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=3, max_steps=60)
+    obs, info = env.reset(seed=2)
+    agent = RolloutAgent(samples=2, horizon=4, undiscovered="posterior")
+    agent.reset(env, 0)
+    agent.act(obs, info)
+    for _ in range(2):
+        obs, _, _, _, info = env.step(int(np.flatnonzero(obs["action_mask"])[0]))
+    with pytest.raises(RuntimeError, match="must act at every step"):
+        agent.act(obs, info)

@@ -31,6 +31,7 @@ from sb3_satgraph.baselines.greedy import greedy_moves, greedy_scores, moves_tow
 from sb3_satgraph.world.futures import (
     FutureBatch,
     FutureSimulator,
+    UndiscoveredPosterior,
     expected_hidden_targets,
     sample_futures,
 )
@@ -40,6 +41,8 @@ MAX_SAMPLES = 1024
 MAX_HORIZON = 10_000
 #: How the targets not yet discovered enter a future's cost.
 HIDDEN = ("expected", "sampled")
+#: Where the undiscovered targets' number and nodes come from.
+UNDISCOVERED = ("search_map", "posterior")
 #: Which rules propose the candidate goals (``goals > 0``).
 RULES = ("greedy", "mixed")
 #: ``refine``: a lead under this many standard errors is close.
@@ -92,6 +95,13 @@ class RolloutAgent(Agent):
         lead over the runner-up is under :data:`CLOSE` standard errors, draw another
         ``samples`` futures for every candidate (fresh draws, shared by the candidates),
         at most ``refine`` times. 0 (the default) decides on the first ``samples``.
+    undiscovered : str
+        What the futures take for the targets not yet discovered (``sat``): the search
+        map (``"search_map"``: u its mean, the nodes in proportion to it) or the exact
+        posterior of a target never detected, kept by the planner through the episode
+        (``"posterior"``, :class:`~sb3_satgraph.world.futures.UndiscoveredPosterior`;
+        the planner must then act at every step of the episode, as the harness and the
+        labeller call it).
     """
 
     name = "rollout"
@@ -108,7 +118,14 @@ class RolloutAgent(Agent):
         goals: int = 0,
         rules: str = "greedy",
         refine: int = 0,
+        undiscovered: str = "search_map",
     ) -> None:
+        if undiscovered not in UNDISCOVERED:
+            raise ValueError(
+                f"undiscovered must be one of {', '.join(UNDISCOVERED)}, got {undiscovered!r}"
+            )
+        self.undiscovered = undiscovered
+        self._posterior: UndiscoveredPosterior | None = None
         if (
             isinstance(refine, bool)
             or not isinstance(refine, (int, np.integer))
@@ -150,6 +167,23 @@ class RolloutAgent(Agent):
         world = self.world
         if self._simulator is None or self._simulator.graph is not world.graph:
             self._simulator = FutureSimulator(world.config, world.graph, world.fov_dense)
+        self._posterior = None
+        if self.undiscovered == "posterior":
+            self._posterior = UndiscoveredPosterior(world.config, world.graph, world.fov_dense)
+            self._posterior.start(np.asarray(world.robots))
+
+    def _follow_posterior(self) -> None:
+        """Bring the undiscovered targets' posterior to the world's step."""
+        posterior, world = self._posterior, self.world
+        if posterior is None:
+            return
+        if world.t == posterior.t + 1:
+            posterior.advance(np.asarray(world.robots))
+        elif world.t != posterior.t:
+            raise RuntimeError(
+                f"rollout with undiscovered='posterior' must act at every step: its "
+                f"posterior is at step {posterior.t}, the world at step {world.t}"
+            )
 
     def move_costs(self) -> tuple[np.ndarray, np.ndarray, int]:
         """The candidates, their ``(candidates, samples)`` costs and the base planner's.
@@ -253,7 +287,9 @@ class RolloutAgent(Agent):
         cfg = world.config
         search = np.asarray(world.search_entropy)
         sampled = self.hidden == "sampled"
-        hidden = 0.0 if sampled else expected_hidden_targets(cfg, search, world.n_discovered)
+        hidden = 0.0
+        if not sampled:
+            hidden = expected_hidden_targets(cfg, search, world.n_discovered, self._posterior)
         # Nothing random to draw (no target in the futures, a perfect sensor): one future.
         random = world.n_discovered or (sampled and cfg.has_track) or cfg.p_detect < 1.0
         futures = sample_futures(
@@ -266,11 +302,13 @@ class RolloutAgent(Agent):
             self.samples if random else 1,
             self.rng,
             hidden_targets=sampled,
+            undiscovered=self._posterior,
         )
         return futures, hidden
 
     def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
         world = self.world
+        self._follow_posterior()
         if world.action_mask().sum() <= 1:
             return self._random_valid_move()  # nothing to choose
         candidates, costs, base_choice = self.move_costs()

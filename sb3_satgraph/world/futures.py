@@ -12,11 +12,14 @@ What a future draws (MODEL.md 3-5):
 * each discovered target's node from its belief;
 * the number of targets M from the ``num_targets`` prior, conditioned on the ``d``
   discovered so far: ``P(M = m) ~ prior(m) C(m, d) (1 - u)^d u^(m - d)`` for
-  ``m >= d``, with ``u`` the mean of the search map (the share of the map where an
-  undiscovered target could still hide), as if each target had been discovered
-  independently with probability ``1 - u``;
-* each undiscovered target's node in proportion to the search map (uniform when the map
-  is all zero).
+  ``m >= d``, with ``u`` the chance that a target is still undiscovered, as if each
+  target had been discovered independently with probability ``1 - u``;
+* each undiscovered target's node.
+
+u and the undiscovered nodes come from the search map (u its mean, the nodes in
+proportion to it, uniform when it is all zero), or, given an
+:class:`UndiscoveredPosterior` that the planner keeps through the episode, from that
+exact posterior of a target never detected.
 
 One robot only: a team's futures would need every robot's plan (MODEL.md 11).
 """
@@ -116,6 +119,62 @@ class FutureBatch:
         )
 
 
+class UndiscoveredPosterior:
+    """Where a target not yet discovered is, and the chance that one still is undiscovered.
+
+    The exact posterior of one target that has never been detected (MODEL.md 3 and 5): its
+    node uniform over the free nodes at reset, predicted ``B <- B T`` on every target tick
+    and conditioned on every miss of the robots' fields of view, as a discovered target's
+    belief is; ``still_hidden`` is the product of ``1 - P(detected now | not before)``
+    over the steps, the chance that a given target has not been discovered. Targets are
+    independent, so every undiscovered target has this belief. Unlike the search map
+    (an entropy map whose diffusion and clip are not the targets' random walk, and which
+    ``search_init="sparse"`` starts away from the uniform prior), it is a probability.
+
+    A planner keeps one per episode: :meth:`start` after ``reset`` (whose sensing it
+    applies), then :meth:`advance` once after every step, with the robots' new nodes.
+
+    Parameters
+    ----------
+    config : WorldConfig
+        The world's options (``n_vel``, ``p_detect``).
+    graph : WorldGraph
+        The episode's graph (its random walk).
+    fov_dense : numpy.ndarray
+        ``(N, N)`` bool fields of view, row k seen from node k.
+    """
+
+    def __init__(self, config: WorldConfig, graph: WorldGraph, fov_dense: np.ndarray) -> None:
+        self.config, self.graph, self.fov_dense = config, graph, fov_dense
+        self.belief = np.full(graph.num_nodes, 1.0 / max(graph.num_nodes, 1))
+        self.still_hidden = 1.0
+        self.t = 0
+
+    def start(self, robots: np.ndarray) -> None:
+        """The posterior after ``reset``: uniform, then the start's sensing (t = 0)."""
+        n = self.graph.num_nodes
+        self.belief = np.full(n, 1.0 / max(n, 1))
+        self.still_hidden = 1.0
+        self.t = 0
+        self._sense(robots)
+
+    def advance(self, robots: np.ndarray) -> None:
+        """One step of the episode, the robots now at ``robots``: the target tick's
+        prediction if step ``t`` is one, then the miss of their fields of view."""
+        if (self.t + 1) % self.config.n_vel == 0:
+            self.belief = model.predict_beliefs(self.belief[None, :], self.graph.transition_t)[0]
+        self._sense(robots)
+        self.t += 1
+
+    def _sense(self, robots: np.ndarray) -> None:
+        in_view = self.fov_dense[np.asarray(robots, dtype=np.int64)].any(axis=0)
+        belief, found = model.miss_update(
+            self.belief[None, :], in_view[None, :], self.config.p_detect
+        )
+        self.belief = belief[0]
+        self.still_hidden *= 1.0 - float(found[0])
+
+
 def num_targets_posterior(
     prior_range: tuple[int, int], discovered: int, hidden_share: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -128,7 +187,7 @@ def num_targets_posterior(
     discovered : int
         Targets discovered so far, d.
     hidden_share : float
-        u in [0, 1]: the chance that a target is still undiscovered (the search map's mean).
+        u in [0, 1]: the chance that a target is still undiscovered.
 
     Returns
     -------
@@ -148,15 +207,36 @@ def num_targets_posterior(
     return values, weight / weight.sum()
 
 
+def _hidden_share(search_entropy: np.ndarray, undiscovered: UndiscoveredPosterior | None) -> float:
+    """u of :func:`num_targets_posterior`: the posterior's ``still_hidden``, or without
+    one the search map's mean."""
+    if undiscovered is not None:
+        return undiscovered.still_hidden
+    return float(search_entropy.mean()) if len(search_entropy) else 0.0
+
+
+def _hidden_weights(
+    search_entropy: np.ndarray, undiscovered: UndiscoveredPosterior | None
+) -> np.ndarray:
+    """Where an undiscovered target is, up to a factor: the posterior's belief, or the
+    search map (uniform when it is all zero)."""
+    weights = search_entropy if undiscovered is None else undiscovered.belief
+    return weights if weights.sum() > 0 else np.ones(len(weights))
+
+
 def expected_hidden_targets(
-    config: WorldConfig, search_entropy: np.ndarray, discovered: int
+    config: WorldConfig,
+    search_entropy: np.ndarray,
+    discovered: int,
+    undiscovered: UndiscoveredPosterior | None = None,
 ) -> float:
     """The expected number of targets not yet discovered (0 unless the task is ``sat``),
-    under :func:`num_targets_posterior`."""
+    under :func:`num_targets_posterior`, u from ``undiscovered`` if given (else the
+    search map's mean)."""
     if not (config.has_search and config.has_track) or not len(search_entropy):
         return 0.0
     values, probs = num_targets_posterior(
-        config.num_targets, discovered, float(search_entropy.mean())
+        config.num_targets, discovered, _hidden_share(search_entropy, undiscovered)
     )
     return float(((values - discovered) * probs).sum())
 
@@ -171,6 +251,7 @@ def sample_futures(
     num: int,
     rng: np.random.Generator,
     hidden_targets: bool = True,
+    undiscovered: UndiscoveredPosterior | None = None,
 ) -> FutureBatch:
     """Draw ``num`` futures from what the robot knows (see the module's text).
 
@@ -194,13 +275,16 @@ def sample_futures(
         Draw the targets not yet discovered (``sat``); without them a future holds only
         the discovered targets, for planners that count the undiscovered ones in
         expectation (:func:`expected_hidden_targets`).
+    undiscovered : UndiscoveredPosterior, optional
+        The exact posterior of an undiscovered target: their number and nodes are drawn
+        from it instead of from the search map.
     """
     n = len(search_entropy)
     rows = np.flatnonzero(known)
     d = len(rows)
     if config.has_search and config.has_track and hidden_targets:
         values, probs = num_targets_posterior(
-            config.num_targets, d, float(search_entropy.mean()) if n else 0.0
+            config.num_targets, d, _hidden_share(search_entropy, undiscovered)
         )
         counts = rng.choice(values, size=num, p=probs)
     else:
@@ -225,14 +309,12 @@ def sample_futures(
         np.minimum(targets[:, :d], n - 1, out=targets[:, :d])
     hidden_belief = hidden_left = None
     if not hidden_targets and config.has_search and config.has_track:
-        total = search_entropy.sum()
-        prior = search_entropy / total if total > 0 else np.full(n, 1.0 / n)
-        hidden_belief = np.tile(prior, (num, 1))
+        weights = _hidden_weights(search_entropy, undiscovered)
+        hidden_belief = np.tile(weights / weights.sum(), (num, 1))
         hidden_left = np.ones(num)
     hidden = present & ~future_known
     if hidden.any():
-        weights = search_entropy if search_entropy.sum() > 0 else np.ones(n)
-        cdf = np.cumsum(weights)
+        cdf = np.cumsum(_hidden_weights(search_entropy, undiscovered))
         draws = rng.random(int(hidden.sum())) * cdf[-1]
         targets[hidden] = np.minimum(np.searchsorted(cdf, draws, side="right"), n - 1)
     return FutureBatch(
