@@ -263,6 +263,7 @@ def test_rollout_beats_a_clearly_bad_move():
         ("rollout:refine=1.5", "refine must be an int in"),
         ("rollout:refine=17", "refine must be an int in"),
         ("rollout:undiscovered='belief'", "undiscovered must be one of"),
+        ("rollout:tail='targets'", "tail must be True, False or 'hidden'"),
     ],
 )
 def test_rollout_options_are_checked(spec, message):
@@ -504,3 +505,29 @@ def test_rollout_on_the_posterior_must_act_at_every_step():
         obs, _, _, _, info = env.step(int(np.flatnonzero(obs["action_mask"])[0]))
     with pytest.raises(RuntimeError, match="must act at every step"):
         agent.act(obs, info)
+
+
+def test_a_hidden_tail_charges_the_undiscovered_targets_after_the_horizon():
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=(1, 6), max_steps=200)
+    obs, info = env.reset(seed=3)
+    plain, tailed = (RolloutAgent(samples=3, horizon=6, tail=tail) for tail in (False, "hidden"))
+    for agent in (plain, tailed):
+        agent.reset(env, 5)
+    candidates, costs, _ = plain.move_costs()
+    same, tailed_costs, _ = tailed.move_costs()
+    np.testing.assert_array_equal(candidates, same)
+    extra = tailed_costs - costs
+    # Nothing discovered at reset: every future still holds the hidden targets' share,
+    # worth more where less of it has been found (the same draws: a paired difference).
+    assert (extra > 0).all()
+    assert extra.std() > 0
+    # The tail is the geometric sum of a share decaying at its horizon rate.
+    agent, rest = tailed, 200 - 6
+    futures, hidden = agent._draw_futures()
+    futures.hidden_left = np.array([1.0, 0.5, 0.0])
+    tail = agent._hidden_tail(futures, hidden, 0.9, 6, rest)
+    q = 0.5 ** (1 / 6)
+    expected = 0.9 * hidden * np.log2(env.world.graph.num_nodes) * 0.5 * q
+    expected *= sum((agent.discount * q) ** k for k in range(rest))
+    assert tail[1] == pytest.approx(expected, rel=1e-12) and tail[2] == 0.0
+    assert agent._hidden_tail(futures, hidden, 0.9, 6, 0) == 0.0

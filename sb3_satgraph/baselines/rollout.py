@@ -65,9 +65,12 @@ class RolloutAgent(Agent):
         Steps played in each future (cut at the episode's end).
     discount : float
         Per-step discount of the cost, in (0, 1].
-    tail : bool
+    tail : bool or str
         Charge the state at the horizon for the remaining steps of the episode
-        (discounted), as if it stayed as it is.
+        (discounted), as if it stayed as it is (``True``). ``"hidden"`` charges only the
+        undiscovered targets (``hidden="expected"``), each future's chance that one is
+        still undiscovered decaying after the horizon at the rate it decayed within it:
+        a discovery is worth its whole rest of the episode, tracking only its horizon.
     margin : float
         Standard errors by which a move must beat the base planner's own move to be taken
         (0: any lower mean cost); with a single future (nothing random to draw) the costs
@@ -155,7 +158,9 @@ class RolloutAgent(Agent):
         if not (isinstance(margin, (int, float)) and 0.0 <= float(margin) < float("inf")):
             raise ValueError(f"margin must be a finite number >= 0, got {margin!r}")
         self.samples, self.horizon = int(samples), int(horizon)
-        self.discount, self.tail, self.margin = float(discount), bool(tail), float(margin)
+        if tail not in (False, True, "hidden"):
+            raise ValueError(f"tail must be True, False or 'hidden', got {tail!r}")
+        self.discount, self.tail, self.margin = float(discount), tail, float(margin)
         self._simulator: FutureSimulator | None = None
 
     def reset(self, env: Any, seed: int | None = None) -> None:
@@ -249,7 +254,9 @@ class RolloutAgent(Agent):
             step_cost = sim.cost(batch, hidden)
             total += weight * step_cost
             weight *= self.discount
-        if self.tail and remaining > steps:
+        if self.tail == "hidden":
+            total += self._hidden_tail(batch, hidden, weight, steps, remaining - steps)
+        elif self.tail and remaining > steps:
             rest = remaining - steps
             if self.discount < 1.0:
                 tail = weight * (1.0 - self.discount**rest) / (1.0 - self.discount)
@@ -257,6 +264,22 @@ class RolloutAgent(Agent):
                 tail = float(rest)
             total += tail * step_cost
         return candidates, total.reshape(copies, samples), base
+
+    def _hidden_tail(
+        self, batch: FutureBatch, hidden: float, weight: float, steps: int, rest: int
+    ) -> np.ndarray | float:
+        """``tail="hidden"``: the undiscovered targets' discounted cost after the horizon.
+        In a future whose chance of a target still hiding fell from 1 to ``l`` over the
+        ``steps``, it falls on by the same factor per step, ``q = l ** (1 / steps)``:
+        ``weight hidden log2 N l q sum_k (discount q)^k`` for k below ``rest``."""
+        if rest <= 0 or not hidden or batch.hidden_left is None:
+            return 0.0
+        left = np.clip(batch.hidden_left, 0.0, 1.0)
+        decay = left ** (1.0 / steps)
+        ratio = self.discount * decay
+        flat = ratio >= 1.0 - 1e-12
+        series = np.where(flat, float(rest), (1.0 - ratio**rest) / np.where(flat, 0.5, 1.0 - ratio))
+        return weight * hidden * np.log2(self._simulator.graph.num_nodes) * left * decay * series
 
     def _mixed_candidates(self, futures: FutureBatch, candidates: np.ndarray) -> np.ndarray:
         """``candidates`` and, after them, the best goal of each rule of
