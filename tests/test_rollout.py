@@ -264,6 +264,7 @@ def test_rollout_beats_a_clearly_bad_move():
         ("rollout:refine=17", "refine must be an int in"),
         ("rollout:undiscovered='belief'", "undiscovered must be one of"),
         ("rollout:tail='targets'", "tail must be True, False or 'hidden'"),
+        ("rollout:moves=1", "moves must be True or False"),
     ],
 )
 def test_rollout_options_are_checked(spec, message):
@@ -531,3 +532,26 @@ def test_a_hidden_tail_charges_the_undiscovered_targets_after_the_horizon():
     expected *= sum((agent.discount * q) ** k for k in range(rest))
     assert tail[1] == pytest.approx(expected, rel=1e-12) and tail[2] == 0.0
     assert agent._hidden_tail(futures, hidden, 0.9, 6, 0) == 0.0
+
+
+def test_move_candidates_beside_goals_cost_what_the_move_rollout_says():
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=(1, 6), max_steps=80)
+    obs, info = env.reset(seed=8)
+    rng = np.random.default_rng(1)
+    for _ in range(12):  # a discovery or two, so the futures differ
+        obs, _, _, _, info = env.step(random_valid_action(obs["action_mask"], rng))
+    mixed, plain = (
+        RolloutAgent(samples=3, horizon=6, goals=2, moves=True),
+        RolloutAgent(samples=3, horizon=6),
+    )
+    for agent in (mixed, plain):
+        agent.reset(env, 4)
+    candidates, costs, base = mixed.move_costs()
+    moves, move_costs, _ = plain.move_costs()  # the same draws: the same futures
+    is_move = candidates < 0
+    np.testing.assert_array_equal(-candidates[is_move] - 1, moves)
+    np.testing.assert_array_equal(costs[is_move], move_costs)
+    assert base == candidates[0] >= 0 and (~is_move).sum() <= 2
+    # A chosen move candidate is played as that move.
+    mixed.reset(env, 4)
+    assert mixed.act(obs, info) in np.flatnonzero(obs["action_mask"])

@@ -88,6 +88,10 @@ class RolloutAgent(Agent):
         greedy; the robot takes a first step towards the best. Greedy's choice of goal
         by gain per hop is where it is myopic, and a goal commits a whole stretch of
         steps, where a single move is often undone by greedy's next choice.
+    moves : bool
+        With ``goals > 0``, also score every valid move followed by greedy (as
+        ``goals=0`` does), beside the goals: a single step often serves tracking better
+        than a goal's commitment.
     rules : str
         ``"greedy"``: the candidate goals are the greedy rule's best. ``"mixed"`` adds
         the best goal of each rule of :data:`MIXED_RULES` (farther goals of larger gain,
@@ -122,7 +126,11 @@ class RolloutAgent(Agent):
         rules: str = "greedy",
         refine: int = 0,
         undiscovered: str = "search_map",
+        moves: bool = False,
     ) -> None:
+        if not isinstance(moves, (bool, np.bool_)):
+            raise ValueError(f"moves must be True or False, got {moves!r}")
+        self.moves = bool(moves)
         if undiscovered not in UNDISCOVERED:
             raise ValueError(
                 f"undiscovered must be one of {', '.join(UNDISCOVERED)}, got {undiscovered!r}"
@@ -222,13 +230,18 @@ class RolloutAgent(Agent):
             if not len(candidates):
                 candidates = np.array([world.robot])
             base = int(candidates[0])
+            if self.moves:
+                # A move candidate is -(slot + 1), so that it cannot be taken for a node.
+                slots = np.flatnonzero(world.action_mask())
+                candidates = np.concatenate([candidates, -(slots + 1)])
         else:
             candidates = np.flatnonzero(world.action_mask())
             base = int(greedy_moves(futures, sim, ties[0])[0])
         copies = len(candidates)
         batch = futures.repeat(copies)
         goal_rows = np.repeat(candidates, samples)
-        heading = np.ones(batch.size, dtype=bool)
+        move_rows = goal_rows < 0
+        heading = ~move_rows
         total = np.zeros(batch.size)
         weight = 1.0
         step_cost = np.zeros(batch.size)
@@ -236,8 +249,10 @@ class RolloutAgent(Agent):
             step_ties = np.tile(ties[i], (copies, 1))
             if self.goals:
                 # Walk to the candidate goal, then play greedy.
-                moves = moves_towards(sim.graph, batch.robots, goal_rows, step_ties)
-                arrived = np.flatnonzero(~heading)
+                moves = moves_towards(sim.graph, batch.robots, np.maximum(goal_rows, 0), step_ties)
+                first_moves = move_rows if i == 0 else np.zeros_like(move_rows)
+                moves[first_moves] = -goal_rows[first_moves] - 1
+                arrived = np.flatnonzero(~heading & ~first_moves)
                 if len(arrived):
                     moves[arrived] = greedy_moves(batch.take(arrived), sim, step_ties[arrived])
             elif i == 0:
@@ -353,6 +368,8 @@ class RolloutAgent(Agent):
                 choice = base_choice
         if not self.goals:
             return choice
+        if choice < 0:
+            return -choice - 1
         # The first step towards the chosen goal, with the draw its futures made.
         robot = np.array([world.robot])
         return int(moves_towards(world.graph, robot, np.array([choice]), self._first_ties[None])[0])
