@@ -128,6 +128,41 @@ def test_entropy_terms_and_fused_gains_are_the_numpy_paths():
     assert _same_bits(fused, gains_from - kernels.expected_entropy(*arguments))
 
 
+@needs_kernels
+@pytest.mark.parametrize("p_detect", [1.0, 0.8])
+def test_the_batched_worlds_kept_gains_are_a_fresh_computation(p_detect):
+    # The batch computes again only the gains of beliefs that changed (stale pairs); every
+    # step, through target ticks, detections and a slot's reset, that must be the numbers
+    # of a fresh computation, bit for bit.
+    from sb3_satgraph.world.batch import BatchedWorld
+    from sb3_satgraph.world.config import WorldConfig
+
+    config = WorldConfig(task="sat", grid_size=11, num_targets=(2, 6), p_detect=p_detect, n_vel=3)
+    batch = BatchedWorld(config, 5)
+    batch.reset(list(range(5)))
+    rng = np.random.default_rng(0)
+    partial = 0
+    for step in range(90):
+        masks = batch.action_masks()
+        batch.step((rng.random(masks.shape) * masks).argmax(1))
+        if step in (30, 50):  # slots out of step: their target ticks fall apart
+            batch.reset([99, 98], slots=[2, 4] if step == 30 else [2, 0])
+        partial += int(batch._information is not None and not batch._stale.all())
+        kept = batch.viewpoint_gains(config.w_search, config.w_track)
+        fresh = model.viewpoint_gains(
+            batch.fov_float,
+            batch.search_entropy,
+            batch.beliefs,
+            batch.belief_entropies,
+            config.p_detect,
+            config.w_search,
+            config.w_track,
+            batch.segments,
+        )
+        assert _same_bits(kept, fresh), step
+    assert partial > 45  # most steps reused some columns
+
+
 def _graph(grid_size: int = 11, seed: int = 0):
     env = gym.make("SATGraph-v0", grid_size=grid_size, obstacles="cluttered", num_targets=2)
     env.reset(seed=seed)

@@ -24,7 +24,7 @@
 #include <string.h>
 
 /* Bumped whenever a function's arguments or meaning change: kernels.py refuses a stale build. */
-#define KERNELS_VERSION 4
+#define KERNELS_VERSION 5
 
 /* scipy.special.entr for a probability: -x log x, 0 at 0. */
 static inline double entr(double x)
@@ -59,7 +59,8 @@ static inline double expected_after(double mass, double in_view, double entropy,
  *   E = (H - p in_view) - entr(z) / ln2 [- ((1 - p) mass) log2(1 - p) where p < 1],
  *   out[v, m] = max(E, 0),
  * with H = entropies[m]; with gains_from (not NULL), out[v, m] = gains_from[m] - max(E, 0)
- * instead (model.information_gains). A belief with no mass in the episode has mass and
+ * instead (model.information_gains); with only (not NULL), just the beliefs m with
+ * only[m] are computed, the others' columns of out left as they are. A belief with no mass in the episode has mass and
  * in_view +0 at every viewpoint, so its value is computed once. Returns 1 where a view
  * holds a node outside the episode (nothing is read through it), else 0. Scratch: b_t,
  * t_t (n * padded A), active (M), fixed (M). */
@@ -69,11 +70,12 @@ static int expected_entropy_episode(const int64_t *indptr, const void *indices, 
                                     const double *terms, int64_t M, int64_t node_stride,
                                     const double *entropies, double p_detect, double log2_miss,
                                     double ln2, int miss_term, const double *gains_from,
-                                    double *out, double *b_t, double *t_t, int64_t *active,
+                                    const unsigned char *only, double *out, double *b_t, double *t_t, int64_t *active,
                                     double *fixed)
 {
     int64_t A = 0;
     for (int64_t m = 0; m < M; ++m) {
+        if (only && !only[m]) continue; /* neither active nor fixed: left as it is */
         const double *row = beliefs + m * node_stride + first_node;
         int64_t j = 0;
         while (j < n && row[j] == 0.0) ++j;
@@ -102,7 +104,7 @@ static int expected_entropy_episode(const int64_t *indptr, const void *indices, 
         for (int64_t m = 0, a = 0; m < M; ++m)
             if (a < A && active[a] == m)
                 ++a;
-            else
+            else if (!only || only[m])
                 row[m] = fixed[m];
         for (int64_t a0 = 0; a0 < A; a0 += LANES) {
             /* Each lane's sums run over the view in row order, as scipy's CSR product's
@@ -187,6 +189,8 @@ static int get_array(PyObject *object, Py_buffer *view, char kind, int writable,
     const char *wanted;
     if (kind == 'd')
         ok = strcmp(format, "d") == 0 && view->itemsize == 8, wanted = "float64";
+    else if (kind == '?')
+        ok = strcmp(format, "?") == 0 && view->itemsize == 1, wanted = "bool";
     else if (kind == 'H')
         ok = strcmp(format, "H") == 0 && view->itemsize == 2, wanted = "uint16";
     else
@@ -206,15 +210,15 @@ static int get_array(PyObject *object, Py_buffer *view, char kind, int writable,
 static PyObject *py_expected_entropy(PyObject *self, PyObject *args)
 {
     PyObject *o_indptr, *o_indices, *o_data, *o_beliefs, *o_terms, *o_entropies, *o_starts,
-        *o_out, *o_gains_from = Py_None;
+        *o_out, *o_gains_from = Py_None, *o_only = Py_None;
     double p_detect, log2_miss, ln2;
-    if (!PyArg_ParseTuple(args, "OOOOOOOdddO|O:expected_entropy", &o_indptr, &o_indices,
+    if (!PyArg_ParseTuple(args, "OOOOOOOdddO|OO:expected_entropy", &o_indptr, &o_indices,
                           &o_data, &o_beliefs, &o_terms, &o_entropies, &o_starts, &p_detect,
-                          &log2_miss, &ln2, &o_out, &o_gains_from))
+                          &log2_miss, &ln2, &o_out, &o_gains_from, &o_only))
         return NULL;
     Py_buffer indptr = {0}, indices = {0}, data = {0}, beliefs = {0}, terms = {0},
-              entropies = {0}, starts = {0}, out = {0}, gains_from = {0};
-    const int has_gains_from = o_gains_from != Py_None;
+              entropies = {0}, starts = {0}, out = {0}, gains_from = {0}, only = {0};
+    const int has_gains_from = o_gains_from != Py_None, has_only = o_only != Py_None;
     PyObject *result = NULL;
     double *scratch = NULL;
     int64_t *active = NULL;
@@ -226,7 +230,8 @@ static PyObject *py_expected_entropy(PyObject *self, PyObject *args)
         get_array(o_entropies, &entropies, 'd', 0, 0, "entropies") ||
         get_array(o_starts, &starts, 'l', 0, 0, "starts") ||
         get_array(o_out, &out, 'd', 1, 0, "out") ||
-        (has_gains_from && get_array(o_gains_from, &gains_from, 'd', 0, 0, "gains_from")))
+        (has_gains_from && get_array(o_gains_from, &gains_from, 'd', 0, 0, "gains_from")) ||
+        (has_only && get_array(o_only, &only, '?', 0, 0, "only")))
         goto done;
     const int64_t V = ITEMS(indptr) - 1, B = ITEMS(starts);
     const int64_t M = beliefs.ndim == 2 ? beliefs.shape[0] : 0;
@@ -237,14 +242,14 @@ static PyObject *py_expected_entropy(PyObject *self, PyObject *args)
     int ok = V >= 0 && beliefs.ndim == 2 && ITEMS(terms) == M * N && ITEMS(out) == V * M &&
              ITEMS(indices) == ITEMS(data) && B >= 1 && ITEMS(entropies) == B * M &&
              (B == 1 || V == N) && ptr[0] == 0 && ptr[V] == ITEMS(indices) && first[0] == 0 &&
-             (!has_gains_from || ITEMS(gains_from) == B * M);
+             (!has_gains_from || ITEMS(gains_from) == B * M) && (!has_only || ITEMS(only) == B * M);
     for (int64_t b = 1; ok && b < B; ++b) ok = first[b] >= first[b - 1] && first[b] <= N;
     for (int64_t v = 0; ok && v < V; ++v) ok = ptr[v + 1] >= ptr[v];
     if (!ok) {
         PyErr_SetString(PyExc_ValueError,
                         "expected_entropy: the arrays disagree (indptr V + 1 from 0 to nnz, "
                         "beliefs and terms (M, N), entropies (B, M), B increasing starts from 0 "
-                        "with V = N where B > 1, out (V, M), gains_from (B, M))");
+                        "with V = N where B > 1, out (V, M), gains_from and only (B, M))");
         goto done;
     }
     int64_t largest = B == 1 ? N : 0;
@@ -268,7 +273,8 @@ static PyObject *py_expected_entropy(PyObject *self, PyObject *args)
             ptr, indices.buf, wide, data.buf, B == 1 ? 0 : first[b], B == 1 ? V : end - first[b],
             first[b], end - first[b], beliefs.buf, terms.buf, M, N,
             (const double *)entropies.buf + b * M, p_detect, log2_miss, ln2, p_detect < 1.0,
-            has_gains_from ? (const double *)gains_from.buf + b * M : NULL, out.buf, scratch,
+            has_gains_from ? (const double *)gains_from.buf + b * M : NULL,
+            has_only ? (const unsigned char *)only.buf + b * M : NULL, out.buf, scratch,
             scratch + largest * width, active, scratch + 2 * largest * width);
     }
     Py_END_ALLOW_THREADS;
@@ -285,6 +291,7 @@ done:
     PyBuffer_Release(&beliefs), PyBuffer_Release(&terms), PyBuffer_Release(&entropies);
     PyBuffer_Release(&starts), PyBuffer_Release(&out);
     if (has_gains_from) PyBuffer_Release(&gains_from);
+    if (has_only) PyBuffer_Release(&only);
     return result;
 }
 
@@ -402,7 +409,7 @@ done:
 static PyMethodDef kernel_methods[] = {
     {"expected_entropy", py_expected_entropy, METH_VARARGS,
      "expected_entropy(indptr, indices, data, beliefs, terms, entropies, starts, p_detect, "
-     "log2_miss, ln2, out[, gains_from]): model.expected_entropy_after_sensing into out "
+     "log2_miss, ln2, out[, gains_from[, only]]): model.expected_entropy_after_sensing into out "
      "(V, M), or gains_from[episode, m] minus it (model.information_gains)."},
     {"entropy_terms", py_entropy_terms, METH_VARARGS,
      "entropy_terms(beliefs, ln2, out): out = scipy.special.entr(beliefs) / ln2."},

@@ -189,6 +189,10 @@ class BatchedWorld:
         self._view_nodes = np.concatenate(views)
         self._view_counts = np.array([len(v) for v in views], dtype=np.int64)
         self._gain_cache: dict[tuple[float, float], np.ndarray] = {}
+        # The beliefs' information gains, kept column by column: only the (slot, target)
+        # pairs whose belief changed since (stale) are computed again.
+        self._information: np.ndarray | None = None
+        self._stale = np.ones((b_count, m_max), dtype=bool)
 
     # ------------------------------------------------------------------------------ step
     def step(self, actions: Sequence[int] | np.ndarray) -> BatchStepResult:
@@ -269,7 +273,11 @@ class BatchedWorld:
         if (self.known & ticking[:, None]).any():
             predicted = model.predict_beliefs(self.beliefs, self.transition_t)
             self.beliefs = predicted if every else np.where(node_ticks, predicted, self.beliefs)
+            before = self.belief_entropies
             self._beliefs_changed()
+            # The entropies are summed afresh for every slot, also where only the closed
+            # form of a miss had updated them: a changed last bit makes the gains stale.
+            self._stale |= (self.known & ticking[:, None]) | (self.belief_entropies != before).T
 
     def _beliefs_changed(self) -> None:
         self.belief_entropies = model.belief_entropy(self.beliefs, self.segments)
@@ -319,6 +327,7 @@ class BatchedWorld:
                 counts,
             )
             if changed.any():
+                self._stale |= changed.T
                 self._entropies_changed()
 
     # ------------------------------------------------------------------------- queries
@@ -343,18 +352,35 @@ class BatchedWorld:
         if key in self._gain_cache:
             return self._gain_cache[key].copy()
         cfg = self.config
+        track = cfg.has_track and w_track and self.known.any()
         gain = model.viewpoint_gains(
             self.fov_float,
             self.search_entropy if cfg.has_search else None,
-            self.beliefs if cfg.has_track and self.known.any() else None,
+            self.beliefs if track else None,
             self.belief_entropies,
             cfg.p_detect,
             w_search,
             w_track,
             self.segments,
+            self._information_gains() if track else None,
         )
         self._gain_cache[key] = gain
         return gain.copy()
+
+    def _information_gains(self) -> np.ndarray:
+        """``(N_total, M)`` :func:`~sb3_satgraph.world.model.information_gains` of every
+        slot's beliefs now, the columns of unchanged beliefs kept from the last call."""
+        self._information = model.information_gains(
+            self.beliefs,
+            self.fov_float,
+            self.config.p_detect,
+            self.belief_entropies,
+            self.segments,
+            self._information,
+            self._stale,
+        )
+        self._stale[:] = False
+        return self._information
 
     def target_xi(self) -> np.ndarray:
         """``(N_total,)`` :meth:`SearchTrackWorld.target_xi` of every slot, end to end."""

@@ -32,7 +32,7 @@ from sb3_satgraph.native_switch import disabled
 __all__ = ["available", "disabled", "entropy_terms", "expected_entropy", "reach_max"]
 
 #: ``_kernels.VERSION`` of the C file this module was written for.
-_VERSION = 4
+_VERSION = 5
 
 
 def _load() -> tuple[object | None, str]:
@@ -81,6 +81,8 @@ def expected_entropy(
     log2_miss: float,
     ln2: float,
     gains_from: np.ndarray | None = None,
+    only: np.ndarray | None = None,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """``(V, M)`` :func:`~sb3_satgraph.world.model.expected_entropy_after_sensing` from
     its prologue: ``view`` the float64 CSR fields of view, ``beliefs`` and ``terms``
@@ -88,8 +90,11 @@ def expected_entropy(
     (one episode: ``[0]``; several: episode b's nodes, which are also its viewpoints,
     from ``starts[b]``), ``log2_miss`` ``log2(1 - p)``. With ``gains_from`` ``(B, M)``,
     ``gains_from[episode, m]`` minus that instead
-    (:func:`~sb3_satgraph.world.model.information_gains`)."""
-    out = np.empty((view.shape[0], beliefs.shape[0]))
+    (:func:`~sb3_satgraph.world.model.information_gains`). With ``only`` ``(B, M)`` bool,
+    just those (episode, belief) columns are computed into ``out`` ``(V, M)``, the rest of
+    ``out`` left as it is."""
+    if out is None:
+        out = np.empty((view.shape[0], beliefs.shape[0]))
     arguments = [
         view.indptr.astype(np.int64, copy=False),
         view.indices,
@@ -103,8 +108,11 @@ def expected_entropy(
         float(ln2),
         out,
     ]
-    if gains_from is not None:
-        arguments.append(np.ascontiguousarray(gains_from, dtype=np.float64))
+    arguments.append(
+        None if gains_from is None else np.ascontiguousarray(gains_from, dtype=np.float64)
+    )
+    if only is not None:
+        arguments.append(np.ascontiguousarray(only, dtype=bool))
     _MODULE.expected_entropy(*arguments)
     return out
 

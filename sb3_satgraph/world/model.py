@@ -335,10 +335,13 @@ def _kernel_expectations(
     p_detect: float,
     segments: Segments | None,
     belief_entropies: np.ndarray | None = None,
+    only: np.ndarray | None = None,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`expected_entropy_after_sensing` in C, the same numbers; with
-    ``belief_entropies``, :func:`information_gains` (those minus it). The entropies' sums
-    stay in numpy, so that their order is numpy's."""
+    ``belief_entropies``, :func:`information_gains` (those minus it); with ``only`` and
+    ``out``, just the ``(B, M)`` pairs ``only`` into ``out``. The entropies' sums stay in
+    numpy, so that their order is numpy's."""
     terms = kernels.entropy_terms(beliefs, _LN2)
     if segments is None:
         entropies, starts = terms.sum(axis=1)[None, :], _ONE_EPISODE
@@ -348,7 +351,7 @@ def _kernel_expectations(
         gains_from = None if belief_entropies is None else belief_entropies.T
     log2_miss = math.log2(1.0 - p_detect) if p_detect < 1.0 else 0.0
     return kernels.expected_entropy(
-        view, beliefs, terms, entropies, starts, p_detect, log2_miss, _LN2, gains_from
+        view, beliefs, terms, entropies, starts, p_detect, log2_miss, _LN2, gains_from, only, out
     )
 
 
@@ -408,6 +411,7 @@ def viewpoint_gains(
     w_search: float = 1.0,
     w_track: float = 1.0,
     segments: Segments | None = None,
+    information: np.ndarray | None = None,
 ) -> np.ndarray:
     """``(V,)`` expected entropy (bits) one sensing from each viewpoint would remove.
 
@@ -436,6 +440,9 @@ def viewpoint_gains(
         B episodes' nodes end to end (the batched world): ``beliefs`` holds every target
         slot (an undiscovered one, all zeros, gains exactly 0) and ``belief_entropies``
         is ``(M', B)``.
+    information : numpy.ndarray, optional
+        ``(V, M')`` :func:`information_gains` of these beliefs, if the caller keeps them
+        (the batched world, incrementally); computed here when not given.
 
     Returns
     -------
@@ -447,8 +454,9 @@ def viewpoint_gains(
     if search_entropy is not None and w_search:
         gain += w_search * (view @ search_entropy)
     if beliefs is not None and len(beliefs) and w_track:
-        gains = information_gains(beliefs, view, p_detect, belief_entropies, segments)
-        gain += w_track * gains.sum(axis=1)
+        if information is None:
+            information = information_gains(beliefs, view, p_detect, belief_entropies, segments)
+        gain += w_track * information.sum(axis=1)
     return gain
 
 
@@ -458,15 +466,27 @@ def information_gains(
     p_detect: float = 1.0,
     belief_entropies: np.ndarray | None = None,
     segments: Segments | None = None,
+    earlier: np.ndarray | None = None,
+    stale: np.ndarray | None = None,
 ) -> np.ndarray:
     """``(V, M)`` expected entropy (bits) one sensing from each viewpoint removes from each
     belief: its entropy minus :func:`expected_entropy_after_sensing`. The tracking term of
     :func:`viewpoint_gains`, per belief, for callers that sum it their own way (the
-    batched greedy planner, per future). ``segments``: as in :func:`viewpoint_gains`."""
+    batched greedy planner, per future). ``segments``: as in :func:`viewpoint_gains`.
+
+    ``earlier`` and ``stale`` (with ``segments``): an earlier result for the same fields
+    of view, and the ``(B, M)`` (episode, belief) pairs whose belief has changed since;
+    with the C kernels only those columns are computed again, into ``earlier`` (each
+    column's numbers do not depend on the others, so the result is a fresh call's, bit for
+    bit); without them everything is computed afresh."""
     if belief_entropies is None:
         belief_entropies = belief_entropy(beliefs, segments)
     view = fov_matrix.astype(np.float64, copy=False)
     if _kernels_take(beliefs, view):
+        if earlier is not None and stale is not None and segments is not None:
+            return _kernel_expectations(
+                beliefs, view, p_detect, segments, belief_entropies, stale, earlier
+            )
         return _kernel_expectations(beliefs, view, p_detect, segments, belief_entropies)
     expected = expected_entropy_after_sensing(beliefs, view, p_detect, segments)
     if segments is None:
