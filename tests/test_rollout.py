@@ -555,3 +555,63 @@ def test_move_candidates_beside_goals_cost_what_the_move_rollout_says():
     # A chosen move candidate is played as that move.
     mixed.reset(env, 4)
     assert mixed.act(obs, info) in np.flatnonzero(obs["action_mask"])
+
+
+def test_horizon_features_are_the_cost_the_planner_counts():
+    from sb3_satgraph.baselines.rollout import HORIZON_FEATURES, horizon_features
+
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=(2, 6), max_steps=200)
+    obs, info = env.reset(seed=4)  # two of five targets discovered in 25 random moves
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        obs, _, _, _, info = env.step(random_valid_action(obs["action_mask"], rng))
+    agent = RolloutAgent(samples=6, horizon=5)
+    agent.reset(env, 0)
+    futures, hidden = agent._draw_futures()
+    assert hidden > 0 and env.world.n_discovered > 0
+    features = horizon_features(futures, agent._simulator, hidden)
+    assert features.shape == (futures.size, len(HORIZON_FEATURES))
+    cost = agent._simulator.cost(futures, hidden)
+    known, hidden_cost = features[:, 0], features[:, 1]
+    np.testing.assert_allclose(known + hidden_cost, cost, rtol=1e-12)
+    np.testing.assert_array_equal(features[:, 3], env.world.n_discovered)
+    np.testing.assert_allclose(features[:, 2], env.world.search_entropy.sum())
+
+
+def test_a_fitted_value_charges_the_rest_of_the_episode(tmp_path):
+    import json
+
+    from sb3_satgraph.baselines.rollout import HORIZON_FEATURES, HorizonValue
+
+    record = {
+        "features": list(HORIZON_FEATURES),
+        "weights": [0.5, 1.0, 0.0, 2.0],
+        "constant": -1.0,
+        "discount": 0.9,
+    }
+    path = tmp_path / "v.json"
+    path.write_text(json.dumps(record))
+    value = HorizonValue.load(str(path))
+    features = np.array([[2.0, 4.0, 9.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+    expected = (0.5 * 2 + 4 + 2 - 1) * sum(0.9**k for k in range(30))
+    np.testing.assert_allclose(value.cost_to_go(features, 30), [expected, 0.0])  # never < 0
+    with pytest.raises(ValueError, match="fitted for discount=0.9"):
+        RolloutAgent(value=str(path))
+    with pytest.raises(ValueError, match="value must name a fitted value"):
+        RolloutAgent(value="no-such-value")
+    # A planner with the value charges every future more than without it.
+    env = SATGraphEnv(task="sat", grid_size=9, num_targets=(2, 6), max_steps=200)
+    env.reset(seed=5)
+    plain, valued = (
+        RolloutAgent(samples=3, horizon=6, discount=0.9),
+        RolloutAgent(samples=3, horizon=6, discount=0.9, value=str(path)),
+    )
+    for agent in (plain, valued):
+        agent.reset(env, 2)
+    extra = valued.move_costs()[1] - plain.move_costs()[1]
+    assert (extra > 0).all()
+
+
+def test_the_shipped_horizon_value_loads():
+    agent = make_baseline("rollout:goals=4:horizon=40:value='sat-15'")
+    assert agent._value is not None and agent._value.discount == agent.discount

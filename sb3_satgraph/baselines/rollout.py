@@ -22,12 +22,16 @@ One robot only.
 
 from __future__ import annotations
 
+import json
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from sb3_satgraph.baselines.base import Agent
 from sb3_satgraph.baselines.greedy import greedy_moves, greedy_scores, moves_towards
+from sb3_satgraph.world import model
 from sb3_satgraph.world.futures import (
     FutureBatch,
     FutureSimulator,
@@ -43,6 +47,10 @@ MAX_HORIZON = 10_000
 HIDDEN = ("expected", "sampled")
 #: Where the undiscovered targets' number and nodes come from.
 UNDISCOVERED = ("search_map", "posterior")
+#: What :func:`horizon_features` measures of a future, in its columns' order.
+HORIZON_FEATURES = ("known_entropy", "hidden_cost", "search_entropy", "known_targets")
+#: The fitted values that ship (``value=NAME``): baselines/values/NAME.json.
+VALUES_DIR = Path(__file__).resolve().parent / "values"
 #: Which rules propose the candidate goals (``goals > 0``).
 RULES = ("greedy", "mixed")
 #: ``refine``: a lead under this many standard errors is close.
@@ -52,6 +60,62 @@ MAX_REFINE = 16
 #: ``rules="mixed"``: the other rules' (search weight, track weight, hop exponent); each
 #: proposes its best goal, scored ``gain / hops ** exponent``.
 MIXED_RULES = ((1.0, 1.0, 0.5), (1.0, 1.0, 0.0), (0.0, 1.0, 1.0), (1.0, 0.0, 1.0))
+
+
+def horizon_features(batch: FutureBatch, simulator: FutureSimulator, hidden: float) -> np.ndarray:
+    """``(B, F)`` what a future's state holds that its coming cost depends on
+    (:data:`HORIZON_FEATURES`): the discovered targets' belief entropy and the undiscovered
+    ones' expected share of J (``hidden log2 N`` times the chance that one still hides),
+    both bits, as :meth:`FutureSimulator.cost` counts them; the search map's total; the
+    number of discovered targets."""
+    entropies = model.belief_entropy(batch.beliefs)
+    known_entropy = np.where(batch.known, entropies, 0.0).sum(axis=1)
+    hidden_cost = np.zeros(batch.size)
+    if hidden and batch.hidden_left is not None:
+        hidden_cost = hidden * np.log2(simulator.graph.num_nodes) * batch.hidden_left
+    return np.column_stack(
+        [known_entropy, hidden_cost, batch.search_entropy.sum(axis=1), batch.known.sum(axis=1)]
+    )
+
+
+@dataclass(frozen=True)
+class HorizonValue:
+    """A fitted value at the horizon: greedy's cost per step of discount from a future's
+    state, ``weights . features + constant``, times the discounted number of steps left.
+
+    Fitted by ``experiments/fit_horizon_value.py`` on development episodes of one set-up
+    (the JSON says which), for one discount.
+    """
+
+    weights: tuple[float, ...]
+    constant: float
+    discount: float
+
+    @classmethod
+    def load(cls, name: str) -> HorizonValue:
+        """The value ``name`` (a file of :data:`VALUES_DIR` without ``.json``, or a path)."""
+        path = Path(name) if name.endswith(".json") else VALUES_DIR / f"{name}.json"
+        if not path.is_file():
+            shipped = sorted(p.stem for p in VALUES_DIR.glob("*.json"))
+            raise ValueError(
+                f"value must name a fitted value ({', '.join(shipped) or 'none ship'}) or a "
+                f"JSON path, got {name!r}"
+            )
+        record = json.loads(path.read_text())
+        if tuple(record["features"]) != HORIZON_FEATURES:
+            raise ValueError(f"value {name!r} was fitted on other features: {record['features']}")
+        return cls(
+            tuple(float(w) for w in record["weights"]),
+            float(record["constant"]),
+            float(record["discount"]),
+        )
+
+    def cost_to_go(self, features: np.ndarray, rest: int) -> np.ndarray:
+        """``(B,)`` the discounted cost of the ``rest`` steps after the horizon, from its
+        first step's discount 1."""
+        per_step = features @ np.asarray(self.weights) + self.constant
+        steps = (1.0 - self.discount**rest) / (1.0 - self.discount) if self.discount < 1.0 else rest
+        return np.maximum(per_step, 0.0) * steps
 
 
 class RolloutAgent(Agent):
@@ -65,6 +129,10 @@ class RolloutAgent(Agent):
         Steps played in each future (cut at the episode's end).
     discount : float
         Per-step discount of the cost, in (0, 1].
+    value : str or None
+        A fitted value at the horizon (:class:`HorizonValue`, the name of one that ships
+        or a JSON path): the state reached is charged greedy's expected cost for the rest
+        of the episode. Its discount must be the planner's; it replaces ``tail``.
     tail : bool or str
         Charge the state at the horizon for the remaining steps of the episode
         (discounted), as if it stayed as it is (``True``). ``"hidden"`` charges only the
@@ -127,7 +195,19 @@ class RolloutAgent(Agent):
         refine: int = 0,
         undiscovered: str = "search_map",
         moves: bool = False,
+        value: str | None = None,
     ) -> None:
+        self.value = value
+        self._value = None
+        if value is not None:
+            if not isinstance(value, str):
+                raise ValueError(f"value must be the name of a fitted value, got {value!r}")
+            self._value = HorizonValue.load(value)
+            if abs(self._value.discount - float(discount)) > 1e-12:
+                raise ValueError(
+                    f"value {value!r} was fitted for discount={self._value.discount}, "
+                    f"the planner has discount={discount}"
+                )
         if not isinstance(moves, (bool, np.bool_)):
             raise ValueError(f"moves must be True or False, got {moves!r}")
         self.moves = bool(moves)
@@ -269,7 +349,10 @@ class RolloutAgent(Agent):
             step_cost = sim.cost(batch, hidden)
             total += weight * step_cost
             weight *= self.discount
-        if self.tail == "hidden":
+        if self._value is not None and remaining > steps:
+            features = horizon_features(batch, sim, hidden)
+            total += weight * self._value.cost_to_go(features, remaining - steps)
+        elif self.tail == "hidden":
             total += self._hidden_tail(batch, hidden, weight, steps, remaining - steps)
         elif self.tail and remaining > steps:
             rest = remaining - steps
