@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 
 from sb3_satgraph.evaluation import results_page as make_results
+from sb3_satgraph.evaluation.agents import is_learned
 from sb3_satgraph.evaluation.scenarios import get_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,7 +24,7 @@ def test_saved_results_have_all_episodes_and_every_seed(scenario):
     # The scenario's own count (a run with SATGRAPH_EPISODES or --episodes differs from it).
     assert run["episodes"] == episodes >= 20
     summary = pd.read_csv(out / "summary.csv")
-    learned = summary[summary.agent.str.contains(":")]
+    learned = summary[summary.agent.map(is_learned)]
     assert len(learned) and (learned.seeds >= 2).all()
     assert (learned.episodes == episodes * learned.seeds).all()
     assert figures

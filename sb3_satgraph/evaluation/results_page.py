@@ -39,6 +39,9 @@ THESIS = {
     "heldout-sat": "Not a thesis experiment: the training set-up on held-out seeds.",
     "heldout-search": "Not a thesis experiment: the training set-up on held-out seeds.",
     "heldout-track": "Not a thesis experiment: the training set-up on held-out seeds.",
+    "rollout-sat": "Not a thesis experiment: the non-myopic planner over greedy's goals, "
+    "the search and track students' teacher, on the heldout-sat episodes; paired against "
+    "the planner.",
     "rollout-search": "Not a thesis experiment: the non-myopic planner that teaches the "
     "search policy, on the heldout-search episodes; paired against the planner.",
     "rollout-track": "Not a thesis experiment: the non-myopic planner that teaches "

@@ -132,6 +132,15 @@ HELDOUT_SETUPS: dict[str, tuple[str, dict[str, Any], tuple[str, ...]]] = {
 }
 
 
+#: The rollout planner each task's students learn from (docs/benchmarks.md, "The rollout
+#: planner"): on search and track over greedy's goals, on the others over the moves.
+TEACHERS: dict[str, str] = {
+    "sat": "rollout:goals=4:horizon=40",
+    "search": "rollout",
+    "track": "rollout",
+}
+
+
 def _search(size: int, figure: str) -> Scenario:
     return Scenario(
         name=f"search-{size}",
@@ -215,13 +224,12 @@ SCENARIOS: dict[str, Scenario] = {
                 ),
                 env=dict(options),
                 plots=plots,
-                agents=("greedy", "nbv3", "rollout", f"hetero:{task}"),
+                agents=("greedy", "nbv3", TEACHERS[task], f"hetero:{task}"),
                 # The heldout-{task} points' options: the same 100 episodes.
                 episodes=100,
-                compare_to="rollout",
+                compare_to=TEACHERS[task],
             )
             for task, (env_id, options, plots) in HELDOUT_SETUPS.items()
-            if task != "sat"
         ),
         Scenario(
             name="motion-15",
