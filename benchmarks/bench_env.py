@@ -6,7 +6,8 @@ beside the single env, with the thesis observation and with the shipped models' 
 channels.
 
 Run: ``make bench`` or ``python benchmarks/bench_env.py [--steps N] [--batched-only]
-[--batch-sizes 1,8,64,256]``.
+[--batch-sizes 1,8,64,256]``; ``--profile B`` prints instead where 200 array steps of the
+batched env with the three channels at B slots spend their time (cProfile, after 20).
 
 The batched figures are episode-steps per second summed over the B slots. Each ratio is to
 the single env (``gym.make``) with the same observation, timed in the same run just
@@ -161,6 +162,32 @@ def team_section(steps: int) -> None:
     )
 
 
+def profile_batched(num_envs: int, seed: int = 0) -> None:
+    """cProfile's top functions (own time) of 200 array steps of ``SATGraphVecEnv(num_envs)``
+    with the three channels, random valid actions, after 20 unprofiled ones."""
+    import cProfile
+    import pstats
+
+    venv = SATGraphVecEnv(
+        num_envs, env_id="SATGraph-v0", **SAT, observation_channels=THREE_CHANNELS
+    )
+    venv.seed(seed)
+    obs = venv.reset()
+    rng = np.random.default_rng(seed)
+
+    def run(steps: int) -> None:
+        nonlocal obs
+        for _ in range(steps):
+            mask = obs["action_mask"]
+            obs, _, _, _ = venv.step((rng.random(mask.shape) * mask).argmax(1))
+
+    run(20)
+    profiler = cProfile.Profile()
+    profiler.runcall(run, 200)
+    venv.close()
+    pstats.Stats(profiler).sort_stats("tottime").print_stats(15)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -174,7 +201,13 @@ def main() -> None:
         default="1,8,64,256",
         help="comma-separated B of the batched env (default: 1,8,64,256)",
     )
+    parser.add_argument(
+        "--profile", type=int, metavar="B", help="profile the batched env with channels at B"
+    )
     args = parser.parse_args()
+    if args.profile:
+        profile_batched(args.profile)
+        return
     batch_sizes = [int(b) for b in args.batch_sizes.split(",") if b.strip()]
     if not args.batched_only:
         sat = SAT
