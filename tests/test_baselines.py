@@ -97,6 +97,47 @@ def test_greedy_walks_towards_distant_entropy():
         assert hops[world.robot, goal] == before - 1
 
 
+def test_greedy_weights_by_name_change_its_choice():
+    from sb3_satgraph.baselines import make_baseline
+
+    agent = make_baseline("greedy:search_weight=0.0:track_weight=2")
+    assert (agent.search_weight, agent.track_weight, agent.name) == (
+        0.0,
+        2.0,
+        "greedy:search_weight=0.0:track_weight=2",
+    )
+    for spec, message in [
+        ("greedy:search_weight=-1", "search_weight must be a finite number >= 0"),
+        ("greedy:track_weight=True", "track_weight must be a finite number >= 0"),
+        ("greedy:width=2", "unknown option"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            make_baseline(spec)
+    # Without the search term, greedy heads for a discovered target's belief, not for
+    # the search map's far entropy.
+    env = SATGraphEnv(task="sat", grid_size=11, obstacles="empty", num_targets=1)
+    env.reset(seed=0)
+    world = env.world
+    world.robot = int(world.graph.node_of_cell[5, 5])
+    world.search_entropy[:] = 0.0
+    far = int(world.graph.node_of_cell[10, 10])
+    world.search_entropy[far] = 1.0
+    world.known[:] = True
+    world.beliefs[:] = 0.0
+    world.beliefs[0, [int(world.graph.node_of_cell[5, 1]), int(world.graph.node_of_cell[4, 1])]] = (
+        0.5
+    )
+    world._beliefs_changed()
+    hops = world.graph.hop_distances
+    moves = {}
+    for spec in ("greedy:track_weight=0.0", "greedy:search_weight=0.0"):
+        agent = make_baseline(spec)
+        agent.reset(env, seed=0)
+        moves[spec] = world.graph.neighbors[world.robot, agent.act({}, {})]
+    assert hops[moves["greedy:track_weight=0.0"], far] < hops[world.robot, far]
+    assert hops[moves["greedy:search_weight=0.0"], far] > hops[world.robot, far]
+
+
 def test_lawnmower_clears_an_empty_map():
     env = _blank_search_env(10)
     actions, info = _play(LawnmowerAgent(), env, seed=1, steps=400)

@@ -20,8 +20,13 @@ BASELINES = {
     # Reads the true targets: the rollout family's ceiling, never a baseline of the results.
     "oracle-rollout": OracleRolloutAgent,
 }
-#: Baselines that take options in their name: ``rollout:samples=16:horizon=60``.
-CONFIGURABLE = {"rollout": RolloutAgent, "oracle-rollout": OracleRolloutAgent}
+#: Baselines that take options in their name: ``rollout:samples=16:horizon=60``,
+#: ``greedy:search_weight=0.5`` (the weights of its gain's two terms).
+CONFIGURABLE = {
+    "rollout": RolloutAgent,
+    "oracle-rollout": OracleRolloutAgent,
+    "greedy": GreedyAgent,
+}
 
 
 def is_baseline(spec: str) -> bool:

@@ -32,6 +32,16 @@ class GreedyAgent(Agent):
     detected (the search map zeroed there, each discovered target's belief conditioned on
     a miss there, with the world model's own update), so a later robot does not head for
     what an earlier one is about to see.
+
+    Parameters
+    ----------
+    search_weight, track_weight : float
+        Weights of the gain's search and tracking terms (the env's reward weights by
+        default); the harness agent ``greedy:search_weight=0.5``.
+    claims : str
+        In a team, what a robot leaves to the others: the goals of the robots before it
+        (``"goals"``) or what every other robot sees from where it stands
+        (``"positions"``, the harness agent ``greedy-positions``).
     """
 
     name = "greedy"
@@ -41,8 +51,13 @@ class GreedyAgent(Agent):
     ) -> None:
         if claims not in ("goals", "positions"):
             raise ValueError(f"claims must be 'goals' or 'positions', got {claims!r}")
-        self.search_weight = search_weight
-        self.track_weight = track_weight
+        for label, weight in (("search_weight", search_weight), ("track_weight", track_weight)):
+            if isinstance(weight, bool) or not (
+                isinstance(weight, (int, float)) and 0.0 <= float(weight) < float("inf")
+            ):
+                raise ValueError(f"{label} must be a finite number >= 0, got {weight!r}")
+        self.search_weight = float(search_weight)
+        self.track_weight = float(track_weight)
         self.claims = claims
 
     def act(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> int:
