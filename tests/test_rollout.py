@@ -599,6 +599,12 @@ def test_a_fitted_value_charges_the_rest_of_the_episode(tmp_path):
         RolloutAgent(value=str(path))
     with pytest.raises(ValueError, match="value must name a fitted value"):
         RolloutAgent(value="no-such-value")
+    with pytest.raises(ValueError, match="both charge the horizon"):
+        RolloutAgent(value=str(path), discount=0.9, tail=True)
+    broken = tmp_path / "broken.json"
+    broken.write_text(json.dumps({"features": list(HORIZON_FEATURES), "weights": [1.0]}))
+    with pytest.raises(ValueError, match="is not a fitted value"):
+        HorizonValue.load(str(broken))
     # A planner with the value charges every future more than without it.
     env = SATGraphEnv(task="sat", grid_size=9, num_targets=(2, 6), max_steps=200)
     env.reset(seed=5)

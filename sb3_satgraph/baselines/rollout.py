@@ -101,14 +101,24 @@ class HorizonValue:
                 f"value must name a fitted value ({', '.join(shipped) or 'none ship'}) or a "
                 f"JSON path, got {name!r}"
             )
-        record = json.loads(path.read_text())
-        if tuple(record["features"]) != HORIZON_FEATURES:
-            raise ValueError(f"value {name!r} was fitted on other features: {record['features']}")
-        return cls(
-            tuple(float(w) for w in record["weights"]),
-            float(record["constant"]),
-            float(record["discount"]),
-        )
+        try:
+            record = json.loads(path.read_text())
+            features, weights = tuple(record["features"]), record["weights"]
+            value = cls(
+                tuple(float(w) for w in weights),
+                float(record["constant"]),
+                float(record["discount"]),
+            )
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
+            raise ValueError(
+                f"value {name!r}: {path} is not a fitted value (JSON with features, weights, "
+                f"constant and discount): {error}"
+            ) from None
+        if features != HORIZON_FEATURES or len(weights) != len(HORIZON_FEATURES):
+            raise ValueError(f"value {name!r} was fitted on other features: {list(features)}")
+        if not 0.0 < value.discount <= 1.0:
+            raise ValueError(f"value {name!r} has discount {value.discount}, not in (0, 1]")
+        return value
 
     def cost_to_go(self, features: np.ndarray, rest: int) -> np.ndarray:
         """``(B,)`` the discounted cost of the ``rest`` steps after the horizon, from its
@@ -132,7 +142,7 @@ class RolloutAgent(Agent):
     value : str or None
         A fitted value at the horizon (:class:`HorizonValue`, the name of one that ships
         or a JSON path): the state reached is charged greedy's expected cost for the rest
-        of the episode. Its discount must be the planner's; it replaces ``tail``.
+        of the episode. Its discount must be the planner's, and ``tail`` must be off.
     tail : bool or str
         Charge the state at the horizon for the remaining steps of the episode
         (discounted), as if it stayed as it is (``True``). ``"hidden"`` charges only the
@@ -202,6 +212,8 @@ class RolloutAgent(Agent):
         if value is not None:
             if not isinstance(value, str):
                 raise ValueError(f"value must be the name of a fitted value, got {value!r}")
+            if tail is not False:
+                raise ValueError(f"value and tail={tail!r} both charge the horizon: use one")
             self._value = HorizonValue.load(value)
             if abs(self._value.discount - float(discount)) > 1e-12:
                 raise ValueError(
