@@ -28,7 +28,7 @@ from tqdm import tqdm
 from sb3_satgraph import SATGraphEnv
 from sb3_satgraph.baselines import GreedyAgent, RolloutAgent
 from sb3_satgraph.baselines.greedy import greedy_moves
-from sb3_satgraph.baselines.rollout import HORIZON_FEATURES, horizon_features
+from sb3_satgraph.baselines.rollout import HORIZON_FEATURES, discounted_steps, horizon_features
 
 
 def _play_greedy(agent: RolloutAgent, futures, hidden: float, steps: int, discount: float):
@@ -66,7 +66,7 @@ def collect(episodes: int, every: int, samples: int, horizon: int, tail: int, di
                 features.append(horizon_features(futures, planner._simulator, hidden))
                 steps = min(tail, rest)
                 targets.append(_play_greedy(planner, futures, hidden, steps, discount))
-                sums.append(np.full(futures.size, (1.0 - discount**steps) / (1.0 - discount)))
+                sums.append(np.full(futures.size, discounted_steps(discount, steps)))
             obs, _, terminated, truncated, info = env.step(greedy.act(obs, info))
             if terminated or truncated:
                 break

@@ -62,6 +62,15 @@ MAX_REFINE = 16
 MIXED_RULES = ((1.0, 1.0, 0.5), (1.0, 1.0, 0.0), (0.0, 1.0, 1.0), (1.0, 0.0, 1.0))
 
 
+def discounted_steps(ratio: float | np.ndarray, steps: int) -> float | np.ndarray:
+    """``sum_{k < steps} ratio ** k``, the weight of ``steps`` steps discounted by ``ratio``
+    (a number or an array in [0, 1]; ``steps`` where the ratio is 1)."""
+    ratio = np.asarray(ratio, dtype=np.float64)
+    flat = ratio >= 1.0 - 1e-12
+    total = np.where(flat, float(steps), (1.0 - ratio**steps) / np.where(flat, 0.5, 1.0 - ratio))
+    return total if total.ndim else float(total)
+
+
 def horizon_features(batch: FutureBatch, simulator: FutureSimulator, hidden: float) -> np.ndarray:
     """``(B, F)`` what a future's state holds that its coming cost depends on
     (:data:`HORIZON_FEATURES`): the discovered targets' belief entropy and the undiscovered
@@ -124,8 +133,7 @@ class HorizonValue:
         """``(B,)`` the discounted cost of the ``rest`` steps after the horizon, from its
         first step's discount 1."""
         per_step = features @ np.asarray(self.weights) + self.constant
-        steps = (1.0 - self.discount**rest) / (1.0 - self.discount) if self.discount < 1.0 else rest
-        return np.maximum(per_step, 0.0) * steps
+        return np.maximum(per_step, 0.0) * discounted_steps(self.discount, rest)
 
 
 class RolloutAgent(Agent):
@@ -342,9 +350,12 @@ class RolloutAgent(Agent):
             if self.goals:
                 # Walk to the candidate goal, then play greedy.
                 moves = moves_towards(sim.graph, batch.robots, np.maximum(goal_rows, 0), step_ties)
-                first_moves = move_rows if i == 0 else np.zeros_like(move_rows)
-                moves[first_moves] = -goal_rows[first_moves] - 1
-                arrived = np.flatnonzero(~heading & ~first_moves)
+                # Move candidates (moves=True) take their move first, then play greedy.
+                playing = ~heading
+                if i == 0 and self.moves:
+                    moves[move_rows] = -goal_rows[move_rows] - 1
+                    playing &= ~move_rows
+                arrived = np.flatnonzero(playing)
                 if len(arrived):
                     moves[arrived] = greedy_moves(batch.take(arrived), sim, step_ties[arrived])
             elif i == 0:
@@ -367,12 +378,7 @@ class RolloutAgent(Agent):
         elif self.tail == "hidden":
             total += self._hidden_tail(batch, hidden, weight, steps, remaining - steps)
         elif self.tail and remaining > steps:
-            rest = remaining - steps
-            if self.discount < 1.0:
-                tail = weight * (1.0 - self.discount**rest) / (1.0 - self.discount)
-            else:
-                tail = float(rest)
-            total += tail * step_cost
+            total += weight * discounted_steps(self.discount, remaining - steps) * step_cost
         return candidates, total.reshape(copies, samples), base
 
     def _hidden_tail(
@@ -386,9 +392,7 @@ class RolloutAgent(Agent):
             return 0.0
         left = np.clip(batch.hidden_left, 0.0, 1.0)
         decay = left ** (1.0 / steps)
-        ratio = self.discount * decay
-        flat = ratio >= 1.0 - 1e-12
-        series = np.where(flat, float(rest), (1.0 - ratio**rest) / np.where(flat, 0.5, 1.0 - ratio))
+        series = discounted_steps(self.discount * decay, rest)
         return weight * hidden * np.log2(self._simulator.graph.num_nodes) * left * decay * series
 
     def _mixed_candidates(self, futures: FutureBatch, candidates: np.ndarray) -> np.ndarray:
