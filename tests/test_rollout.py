@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 from sb3_satgraph import SATGraphEnv
 from sb3_satgraph.baselines import GreedyAgent, RolloutAgent, make_baseline
 from sb3_satgraph.baselines.greedy import greedy_moves
+from sb3_satgraph.world import kernels, model
 from sb3_satgraph.world.futures import (
     FutureBatch,
     FutureSimulator,
@@ -621,3 +623,67 @@ def test_a_fitted_value_charges_the_rest_of_the_episode(tmp_path):
 def test_the_shipped_horizon_value_loads():
     agent = make_baseline("rollout:goals=4:horizon=40:value='sat-15'")
     assert agent._value is not None and agent._value.discount == agent.discount
+
+
+@pytest.mark.parametrize("native", [True, False])
+@pytest.mark.parametrize("p_detect", [1.0, 0.8])
+def test_kept_belief_terms_are_a_fresh_computation_bit_for_bit(native, p_detect):
+    # The simulator keeps every belief's entropy and gains between steps and computes
+    # them again only for the beliefs marked changed: through target ticks, misses with
+    # mass in view, detections, takes and repeats they must equal a fresh computation.
+    world = make_world(2, task="sat", grid_size=9, num_targets=6, p_detect=p_detect)
+    rng = np.random.default_rng(3)
+    for _ in range(12):
+        world.step(random_valid_action(world.action_mask(), rng))
+    assert world.n_discovered
+    sim = FutureSimulator(world.config, world.graph, world.fov_dense)
+    batch = sample_futures(
+        world.config, world.t, world.robot, world.search_entropy, world.beliefs,
+        world.known, 6, np.random.default_rng(0), hidden_targets=True,
+    )
+    context = contextlib.nullcontext() if native else kernels.disabled()
+    kept_some = False
+    with context:
+        for i in range(40):
+            b, m, n = batch.beliefs.shape
+            fresh_entropies = model.belief_entropy(batch.beliefs)
+            fresh_gains = np.zeros((n, b * m))
+            rows = np.flatnonzero(batch.known.reshape(-1))
+            fresh_gains[:, rows] = model.information_gains(
+                batch.beliefs.reshape(b * m, n)[rows], sim.fov_matrix, p_detect
+            )
+            if batch.terms is not None and batch.terms.gains is not None:
+                kept_some |= bool((~batch.terms.stale_gains & batch.known).any())
+            assert np.array_equal(sim.belief_entropies(batch), fresh_entropies)
+            assert np.array_equal(sim.information_gains(batch), fresh_gains)
+            if i == 10:
+                batch = batch.repeat(2)
+            if i == 20:
+                batch = batch.take(np.array([3, 0, 5, 7]))
+            moves = greedy_moves(batch, sim, rng.random((batch.size, 4)))
+            walk = rng.integers(5, size=batch.targets.shape)
+            detect = rng.random(batch.targets.shape)
+            sim.step(batch, moves, walk, detect)
+    assert kept_some  # the kept terms were used, not all recomputed every step
+
+
+def test_gains_brought_up_to_date_for_some_futures_only():
+    world = make_world(4, task="sat", grid_size=9, num_targets=6)
+    rng = np.random.default_rng(1)
+    for _ in range(15):
+        world.step(random_valid_action(world.action_mask(), rng))
+    sim = FutureSimulator(world.config, world.graph, world.fov_dense)
+    batch = sample_futures(
+        world.config, world.t, world.robot, world.search_entropy, world.beliefs,
+        world.known, 4, np.random.default_rng(0), hidden_targets=True,
+    )
+    sim.information_gains(batch)
+    batch.terms.mark(slice(None), slice(None))
+    some = np.array([1, 2])
+    sim.information_gains(batch, some)
+    known = batch.known
+    assert not (batch.terms.stale_gains[some] & known[some]).any()
+    others = np.array([0, 3])
+    assert (batch.terms.stale_gains[others] | ~known[others]).all()
+    copy_ = batch.take(some)
+    assert np.array_equal(sim.information_gains(copy_), batch.terms.take(some).gains)

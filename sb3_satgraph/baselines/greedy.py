@@ -7,7 +7,6 @@ from typing import Any
 import numpy as np
 
 from sb3_satgraph.baselines.base import Agent
-from sb3_satgraph.world import model
 from sb3_satgraph.world.futures import FutureBatch, FutureSimulator
 from sb3_satgraph.world.graph import WorldGraph
 
@@ -112,10 +111,7 @@ def greedy_scores(
     if cfg.has_search and search_weight:
         gains += search_weight * (fov @ batch.search_entropy.T).T
     if cfg.has_track and track_weight and batch.known.any():
-        rows = np.flatnonzero(batch.known.reshape(-1))
-        beliefs = batch.beliefs.reshape(b * m, n)[rows]
-        track = np.zeros((n, b * m))
-        track[:, rows] = model.information_gains(beliefs, fov, cfg.p_detect)
+        track = simulator.information_gains(batch)  # (N, B * M), kept between steps
         gains += track_weight * track.reshape(n, b, m).sum(axis=2).T
     hops = graph.hop_distances[batch.robots]  # (B, N)
     return np.where(hops > 0, gains / np.maximum(hops, 1), -np.inf)

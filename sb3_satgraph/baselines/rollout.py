@@ -31,7 +31,6 @@ import numpy as np
 
 from sb3_satgraph.baselines.base import Agent
 from sb3_satgraph.baselines.greedy import greedy_moves, greedy_scores, moves_towards
-from sb3_satgraph.world import model
 from sb3_satgraph.world.futures import (
     FutureBatch,
     FutureSimulator,
@@ -77,7 +76,7 @@ def horizon_features(batch: FutureBatch, simulator: FutureSimulator, hidden: flo
     ones' expected share of J (``hidden log2 N`` times the chance that one still hides),
     both bits, as :meth:`FutureSimulator.cost` counts them; the search map's total; the
     number of discovered targets."""
-    entropies = model.belief_entropy(batch.beliefs)
+    entropies = simulator.belief_entropies(batch)
     known_entropy = np.where(batch.known, entropies, 0.0).sum(axis=1)
     hidden_cost = np.zeros(batch.size)
     if hidden and batch.hidden_left is not None:
@@ -357,6 +356,8 @@ class RolloutAgent(Agent):
                     playing &= ~move_rows
                 arrived = np.flatnonzero(playing)
                 if len(arrived):
+                    if cfg.has_track:  # the gains kept in batch, not only in the copies
+                        sim.information_gains(batch, arrived)
                     moves[arrived] = greedy_moves(batch.take(arrived), sim, step_ties[arrived])
             elif i == 0:
                 moves = goal_rows.copy()

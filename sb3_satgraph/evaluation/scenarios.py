@@ -232,6 +232,22 @@ SCENARIOS: dict[str, Scenario] = {
             for task, (env_id, options, plots) in HELDOUT_SETUPS.items()
         ),
         Scenario(
+            name="rollout-sat-21",
+            description=(
+                "The rollout planner (the search and track teacher) on sat-21's cluttered "
+                "maps: 21x21, 20 targets, 2000 steps, against the planners and the shipped "
+                "sat policy"
+            ),
+            env=dict(task="sat", grid_size=21, num_targets=20),
+            # One swept value, so that the seeds are those of sat-21's cluttered point.
+            sweep={"obstacles": ("cluttered",)},
+            plots=("discovered", "thresholds"),
+            agents=("greedy", "nbv3", TEACHERS["sat"], "hetero:sat"),
+            # 30, not 50: the planner takes about 0.1 s a decision with 20 targets found.
+            episodes=30,
+            compare_to=TEACHERS["sat"],
+        ),
+        Scenario(
             name="motion-15",
             description=(
                 "Targets that move otherwise than the beliefs assume: the SATGraph-SAT-v0 "

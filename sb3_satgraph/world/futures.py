@@ -63,6 +63,10 @@ class FutureBatch:
         conditioned on every miss like a discovered target's belief (MODEL.md 5).
     hidden_left : numpy.ndarray or None
         ``(B,)`` the probability that such a target is still undiscovered.
+    terms : BeliefTerms or None
+        What :class:`FutureSimulator` computed from the beliefs and keeps between steps
+        (``None``: nothing yet). Valid only while the beliefs change through
+        :meth:`FutureSimulator.step` alone.
     """
 
     robots: np.ndarray
@@ -74,6 +78,7 @@ class FutureBatch:
     t: int
     hidden_belief: np.ndarray | None = None
     hidden_left: np.ndarray | None = None
+    terms: BeliefTerms | None = None
 
     @property
     def size(self) -> int:
@@ -96,6 +101,7 @@ class FutureBatch:
             self.t,
             pick(self.hidden_belief),
             pick(self.hidden_left),
+            None if self.terms is None else self.terms.take(rows),
         )
 
     def repeat(self, times: int) -> FutureBatch:
@@ -116,6 +122,71 @@ class FutureBatch:
             self.t,
             None if self.hidden_belief is None else tile(self.hidden_belief),
             None if self.hidden_left is None else tile(self.hidden_left),
+            None if self.terms is None else self.terms.repeat(times),
+        )
+
+
+@dataclass
+class BeliefTerms:
+    """The futures' belief entropies and information gains, kept between steps.
+
+    Between two target ticks (``n_vel`` steps, 8 by default) a belief changes only when
+    the robot's view holds some of its mass, so most of a future's beliefs are the same
+    from one step to the next; :class:`FutureSimulator` computes these terms again only
+    for the beliefs marked ``stale``. Each belief's numbers depend on that belief alone,
+    so they are those of a fresh computation, bit for bit.
+
+    Attributes
+    ----------
+    entropies : numpy.ndarray
+        ``(B, M)`` entropy (bits) of every belief, 0 for the rows of undiscovered targets.
+    gains : numpy.ndarray or None
+        ``(N, B * M)`` the entropy one sensing from each viewpoint removes from each
+        belief (:func:`~sb3_satgraph.world.model.information_gains`; column ``b * M + m``
+        is future b's belief m, zero for undiscovered targets); ``None`` until asked for.
+    stale_entropies, stale_gains : numpy.ndarray
+        ``(B, M)`` bool, the beliefs changed since their entropy (gains) were computed.
+    """
+
+    entropies: np.ndarray
+    gains: np.ndarray | None
+    stale_entropies: np.ndarray
+    stale_gains: np.ndarray
+
+    @classmethod
+    def empty(cls, size: int, slots: int) -> BeliefTerms:
+        """Terms for ``size`` futures of ``slots`` targets, every belief stale."""
+        return cls(
+            np.zeros((size, slots)),
+            None,
+            np.ones((size, slots), dtype=bool),
+            np.ones((size, slots), dtype=bool),
+        )
+
+    def mark(self, futures: np.ndarray | slice, slots: np.ndarray | slice) -> None:
+        """The beliefs ``[futures, slots]`` have changed."""
+        self.stale_entropies[futures, slots] = True
+        self.stale_gains[futures, slots] = True
+
+    def take(self, rows: np.ndarray) -> BeliefTerms:
+        """The terms of the futures ``rows`` (copies), as :meth:`FutureBatch.take`."""
+        gains = None
+        if self.gains is not None:
+            n, slots = len(self.gains), self.entropies.shape[1]
+            gains = self.gains.reshape(n, -1, slots)[:, rows].reshape(n, -1)
+        return BeliefTerms(
+            self.entropies[rows], gains, self.stale_entropies[rows], self.stale_gains[rows]
+        )
+
+    def repeat(self, times: int) -> BeliefTerms:
+        """``times`` copies one after the other, as :meth:`FutureBatch.repeat`."""
+
+        def tile(array: np.ndarray) -> np.ndarray:
+            return np.tile(array, (times, 1))
+
+        gains = None if self.gains is None else np.tile(self.gains, (1, times))
+        return BeliefTerms(
+            tile(self.entropies), gains, tile(self.stale_entropies), tile(self.stale_gains)
         )
 
 
@@ -395,6 +466,8 @@ class FutureSimulator:
                 batch.beliefs = model.predict_beliefs(
                     batch.beliefs.reshape(b * m, n), graph.transition_t
                 ).reshape(b, m, n)
+                if batch.terms is not None:
+                    batch.terms.mark(slice(None), slice(None))
         self._sense(batch, detect_draws)
         batch.t += 1
 
@@ -420,9 +493,53 @@ class FutureSimulator:
                 batch.beliefs[f, j] = model.miss_update(
                     batch.beliefs[f, j], in_view[f], self.config.p_detect
                 )[0]
+                if batch.terms is not None:
+                    batch.terms.mark(f, j)
             f, j = np.nonzero(covers)
             batch.beliefs[f, j] = 0.0
             batch.beliefs[f, j, batch.targets[f, j]] = 1.0
+            if batch.terms is not None:
+                batch.terms.mark(f, j)
+
+    def belief_entropies(self, batch: FutureBatch) -> np.ndarray:
+        """``(B, M)`` the entropy (bits) of every belief, 0 for undiscovered targets
+        (:func:`~sb3_satgraph.world.model.belief_entropy`), computed again only for the
+        beliefs changed since the last call (:class:`BeliefTerms`)."""
+        if batch.terms is None:
+            batch.terms = BeliefTerms.empty(*batch.known.shape)
+        terms = batch.terms
+        f, j = np.nonzero(terms.stale_entropies)
+        if len(f):
+            terms.entropies[f, j] = model.belief_entropy(batch.beliefs[f, j])
+            terms.stale_entropies[f, j] = False
+        return terms.entropies
+
+    def information_gains(
+        self, batch: FutureBatch, futures: np.ndarray | None = None
+    ) -> np.ndarray:
+        """``(N, B * M)`` the entropy one sensing from each viewpoint removes from each
+        discovered target's belief (:func:`~sb3_satgraph.world.model.information_gains`;
+        column ``b * M + m`` is future b's belief m, zero for undiscovered targets),
+        computed again only for the beliefs changed since the last call.
+
+        With ``futures`` (indices), only those futures' columns are brought up to date
+        (the others may be stale): before :meth:`FutureBatch.take` of them, so that the
+        copies start up to date and the work is not lost with them."""
+        entropies = self.belief_entropies(batch)
+        terms = batch.terms
+        b, m, n = batch.beliefs.shape
+        if terms.gains is None:
+            terms.gains = np.zeros((n, b * m))
+        stale = terms.stale_gains & batch.known
+        if futures is not None:
+            stale[np.setdiff1d(np.arange(b), futures)] = False
+        f, j = np.nonzero(stale)
+        if len(f):
+            terms.gains[:, f * m + j] = model.information_gains(
+                batch.beliefs[f, j], self.fov_matrix, self.config.p_detect, entropies[f, j]
+            )
+            terms.stale_gains[f, j] = False
+        return terms.gains
 
     def cost(self, batch: FutureBatch, hidden_targets: float = 0.0) -> np.ndarray:
         """``(B,)`` what this step costs each future, the per-step summand of the task's
@@ -435,7 +552,7 @@ class FutureSimulator:
         if not self.config.has_track:
             return batch.search_entropy.sum(axis=1)
         num_free = self.graph.num_nodes
-        entropies = model.belief_entropy(batch.beliefs)  # (B, M), 0 for unknown rows
+        entropies = self.belief_entropies(batch)  # (B, M), 0 for unknown rows
         cost = model.target_entropy(entropies, batch.known, num_free, batch.present)
         if hidden_targets and batch.hidden_left is not None:
             cost = cost + hidden_targets * np.log2(num_free) * batch.hidden_left
