@@ -638,8 +638,15 @@ def test_kept_belief_terms_are_a_fresh_computation_bit_for_bit(native, p_detect)
     assert world.n_discovered
     sim = FutureSimulator(world.config, world.graph, world.fov_dense)
     batch = sample_futures(
-        world.config, world.t, world.robot, world.search_entropy, world.beliefs,
-        world.known, 6, np.random.default_rng(0), hidden_targets=True,
+        world.config,
+        world.t,
+        world.robot,
+        world.search_entropy,
+        world.beliefs,
+        world.known,
+        6,
+        np.random.default_rng(0),
+        hidden_targets=True,
     )
     context = contextlib.nullcontext() if native else kernels.disabled()
     kept_some = False
@@ -674,8 +681,15 @@ def test_gains_brought_up_to_date_for_some_futures_only():
         world.step(random_valid_action(world.action_mask(), rng))
     sim = FutureSimulator(world.config, world.graph, world.fov_dense)
     batch = sample_futures(
-        world.config, world.t, world.robot, world.search_entropy, world.beliefs,
-        world.known, 4, np.random.default_rng(0), hidden_targets=True,
+        world.config,
+        world.t,
+        world.robot,
+        world.search_entropy,
+        world.beliefs,
+        world.known,
+        4,
+        np.random.default_rng(0),
+        hidden_targets=True,
     )
     sim.information_gains(batch)
     batch.terms.mark(slice(None), slice(None))
