@@ -625,15 +625,12 @@ def test_the_shipped_horizon_value_loads():
     assert agent._value is not None and agent._value.discount == agent.discount
 
 
-@pytest.mark.parametrize("native", [True, False])
-@pytest.mark.parametrize("p_detect", [1.0, 0.8])
-def test_kept_belief_terms_are_a_fresh_computation_bit_for_bit(native, p_detect):
-    # The simulator keeps every belief's entropy and gains between steps and computes
-    # them again only for the beliefs marked changed: through target ticks, misses with
-    # mass in view, detections, takes and repeats they must equal a fresh computation.
-    world = make_world(2, task="sat", grid_size=9, num_targets=6, p_detect=p_detect)
-    rng = np.random.default_rng(3)
-    for _ in range(12):
+def _futures_after(steps: int, num: int, seed: int, **options) -> tuple:
+    """A simulator and ``num`` futures (targets drawn) of a 9x9 ``sat`` world with 6
+    targets after ``steps`` random moves, at least one target discovered."""
+    world = make_world(seed, task="sat", grid_size=9, num_targets=6, **options)
+    rng = np.random.default_rng(seed + 1)
+    for _ in range(steps):
         world.step(random_valid_action(world.action_mask(), rng))
     assert world.n_discovered
     sim = FutureSimulator(world.config, world.graph, world.fov_dense)
@@ -644,10 +641,21 @@ def test_kept_belief_terms_are_a_fresh_computation_bit_for_bit(native, p_detect)
         world.search_entropy,
         world.beliefs,
         world.known,
-        6,
+        num,
         np.random.default_rng(0),
         hidden_targets=True,
     )
+    return sim, batch
+
+
+@pytest.mark.parametrize("native", [True, False])
+@pytest.mark.parametrize("p_detect", [1.0, 0.8])
+def test_kept_belief_terms_are_a_fresh_computation_bit_for_bit(native, p_detect):
+    # The simulator keeps every belief's entropy and gains between steps and computes
+    # them again only for the beliefs marked changed: through target ticks, misses with
+    # mass in view, detections, takes and repeats they must equal a fresh computation.
+    sim, batch = _futures_after(12, 6, seed=2, p_detect=p_detect)
+    rng = np.random.default_rng(3)
     context = contextlib.nullcontext() if native else kernels.disabled()
     kept_some = False
     with context:
@@ -675,22 +683,7 @@ def test_kept_belief_terms_are_a_fresh_computation_bit_for_bit(native, p_detect)
 
 
 def test_gains_brought_up_to_date_for_some_futures_only():
-    world = make_world(4, task="sat", grid_size=9, num_targets=6)
-    rng = np.random.default_rng(1)
-    for _ in range(15):
-        world.step(random_valid_action(world.action_mask(), rng))
-    sim = FutureSimulator(world.config, world.graph, world.fov_dense)
-    batch = sample_futures(
-        world.config,
-        world.t,
-        world.robot,
-        world.search_entropy,
-        world.beliefs,
-        world.known,
-        4,
-        np.random.default_rng(0),
-        hidden_targets=True,
-    )
+    sim, batch = _futures_after(15, 4, seed=4)
     sim.information_gains(batch)
     batch.terms.mark(slice(None), slice(None))
     some = np.array([1, 2])
