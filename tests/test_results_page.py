@@ -43,3 +43,24 @@ def test_saved_run_refuses_a_partial_run(tmp_path, monkeypatch):
         make_results.saved_run("sat-21")
     with pytest.raises(ValueError, match="no saved results"):
         make_results.saved_run("sat-15")
+
+
+def test_a_kept_section_is_spaced_as_a_computed_one(tmp_path, monkeypatch):
+    # --only X rebuilds X and keeps the others from the page: the page must read as
+    # --from-saved writes it, whichever sections were computed.
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "results_intro.md").write_text("# Results\n")
+    monkeypatch.setattr(make_results, "ROOT", tmp_path)
+    names = make_results.ORDER[:3]
+    computed = {name: f"## {name}\n\ntable of {name}\n" for name in names}
+    page = tmp_path / "docs" / "results.md"
+    make_results.write_page(page, computed, "<!-- scenario:")
+    first = page.read_text()
+    kept = {}
+    for chunk in first.split("<!-- scenario:")[1:]:
+        name, _, body = chunk.partition("-->")
+        kept[name.strip()] = body.strip("\n")
+    kept[names[1]] = computed[names[1]]
+    make_results.write_page(page, kept, "<!-- scenario:")
+    assert page.read_text() == first
+    assert f"table of {names[0]}\n\n\n<!-- scenario: {names[1]} -->" in first

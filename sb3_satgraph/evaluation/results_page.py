@@ -161,7 +161,13 @@ def section(scenario: str, workers: int | None = None, from_saved: bool = False)
 
 def write_page(page: Path, sections: dict[str, str], marker: str) -> None:
     head = (ROOT / "docs" / "results_intro.md").read_text()
-    body = [f"{marker} {name} -->\n{sections[name]}\n" for name in ORDER if name in sections]
+    # A section just computed ends in a newline, one kept from the page does not: the
+    # same spacing for both, so that --only and --from-saved write the same page.
+    body = [
+        f"{marker} {name} -->\n{sections[name].strip(chr(10))}\n\n"
+        for name in ORDER
+        if name in sections
+    ]
     missing = [name for name in ORDER if name not in sections]
     if missing:
         head += (
