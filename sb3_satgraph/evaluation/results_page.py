@@ -46,6 +46,9 @@ THESIS = {
     "search policy, on the heldout-search episodes; paired against the planner.",
     "rollout-track": "Not a thesis experiment: the non-myopic planner that teaches "
     "tracking, on the heldout-track episodes; paired against the planner.",
+    "rollout-sat-21": "Not a thesis experiment: the search and track teacher on larger maps "
+    "than it was tuned on, the episodes of sat-21's cluttered point (21x21, 20 targets, 2000 "
+    "steps); paired against the planner.",
     "search-15": "Fig. 5.3: the learned policy decreases entropy fastest most of the time, on "
     "empty and cluttered maps; NBV m_p=3 catches up around step 500 (empty).",
     "search-11": "Fig. 5.4: GCN and ours best on empty maps; ours fastest on cluttered maps; "

@@ -532,7 +532,9 @@ class FutureSimulator:
             terms.gains = np.zeros((n, b * m))
         stale = terms.stale_gains & batch.known
         if futures is not None:
-            stale[np.setdiff1d(np.arange(b), futures)] = False
+            wanted = np.zeros(b, dtype=bool)
+            wanted[futures] = True
+            stale &= wanted[:, None]
         f, j = np.nonzero(stale)
         if len(f):
             terms.gains[:, f * m + j] = model.information_gains(
