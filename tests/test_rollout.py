@@ -77,6 +77,21 @@ def test_simulator_steps_a_future_exactly_as_the_world(options, rng):
         np.testing.assert_allclose(sim.cost(batch)[0], expected, atol=1e-9)
 
 
+def _futures_of(world, num: int, **options) -> FutureBatch:
+    """``num`` futures of what ``world``'s robot knows, drawn with seed 0."""
+    return sample_futures(
+        world.config,
+        world.t,
+        world.robot,
+        world.search_entropy,
+        world.beliefs,
+        world.known,
+        num,
+        np.random.default_rng(0),
+        **options,
+    )
+
+
 def test_num_targets_posterior():
     values, probs = num_targets_posterior((1, 6), discovered=0, hidden_share=1.0)
     np.testing.assert_array_equal(values, np.arange(1, 7))
@@ -97,16 +112,7 @@ def test_sample_futures_draw_from_the_knowledge_only(rng):
     world = make_world(1, task="sat", grid_size=9, num_targets=(1, 6))
     for _ in range(30):
         world.step(random_valid_action(world.action_mask(), rng))
-    futures = sample_futures(
-        world.config,
-        world.t,
-        world.robot,
-        world.search_entropy,
-        world.beliefs,
-        world.known,
-        200,
-        np.random.default_rng(0),
-    )
+    futures = _futures_of(world, 200)
     d = world.n_discovered
     assert futures.present[:, :d].all() and futures.known[:, :d].all()
     counts = futures.present.sum(axis=1)
@@ -634,18 +640,7 @@ def _futures_after(steps: int, num: int, seed: int, **options) -> tuple:
         world.step(random_valid_action(world.action_mask(), rng))
     assert world.n_discovered
     sim = FutureSimulator(world.config, world.graph, world.fov_dense)
-    batch = sample_futures(
-        world.config,
-        world.t,
-        world.robot,
-        world.search_entropy,
-        world.beliefs,
-        world.known,
-        num,
-        np.random.default_rng(0),
-        hidden_targets=True,
-    )
-    return sim, batch
+    return sim, _futures_of(world, num, hidden_targets=True)
 
 
 @pytest.mark.parametrize("native", [True, False])
