@@ -208,6 +208,51 @@ def test_segmented_reach_gains_are_each_graphs_own():
     assert _same_bits(fast, np.concatenate(each)) and _same_bits(fast, slow)
 
 
+def _scipy_hops(graph) -> np.ndarray:
+    from scipy.sparse.csgraph import shortest_path
+
+    hops = shortest_path(graph.adjacency, method="D", unweighted=True)
+    return np.where(np.isfinite(hops), hops, -1).astype(np.int64)
+
+
+@needs_kernels
+@pytest.mark.parametrize(
+    "options",
+    [
+        dict(grid_size=11, obstacles="cluttered"),
+        dict(graph="prm", obstacles="cluttered", prm_nodes=120),
+        dict(obstacles="building", resolution=1.5),
+    ],
+    ids=["lattice", "prm", "ros"],
+)
+def test_hop_counts_are_scipys_shortest_paths(options):
+    if options["obstacles"] == "building":
+        from sb3_satgraph.world.ros_map import BUILDING_MAP
+
+        options = {**options, "obstacles": str(BUILDING_MAP)}
+    env = gym.make("SATGraph-v0", num_targets=2, **options)
+    env.reset(seed=5)
+    graph = env.unwrapped.world.graph
+    fast = graph.hop_distances
+    assert fast.dtype == np.int64 and np.array_equal(fast, _scipy_hops(graph))
+
+
+@needs_kernels
+def test_hop_counts_follow_directed_edges_and_mark_the_unreachable():
+    from sb3_satgraph.world.graph import WorldGraph
+
+    # 0 -> 1 <-> 2 (no edge back to 0), and 3 on its own.
+    neighbors = np.array([[1, -1], [2, -1], [1, -1], [-1, -1]])
+    graph = WorldGraph(np.arange(8.0).reshape(4, 2), neighbors)
+    expected = np.array([[0, 1, 2, -1], [-1, 0, 1, -1], [-1, 1, 0, -1], [-1, -1, -1, 0]])
+    assert np.array_equal(kernels.hop_counts(neighbors), expected)
+    assert np.array_equal(_scipy_hops(graph), expected)
+    with pytest.raises(ValueError, match="outside"):
+        kernels.hop_counts(np.array([[1, 4], [0, -1]]))
+    with pytest.raises(TypeError, match="neighbors must be int64"):
+        kernels._MODULE.hop_counts(neighbors.astype(np.float64), np.empty((4, 4), np.int64))
+
+
 @needs_kernels
 def test_bad_arrays_raise_errors_that_name_them():
     rng = np.random.default_rng(4)
@@ -235,10 +280,10 @@ def test_bad_arrays_raise_errors_that_name_them():
     order = discount.order.copy()
     order[0, 1] = graph.num_nodes
     with pytest.raises(ValueError, match="order matrix holds a node past n"):
-        kernels.reach_max([discount.hops], [order], gains, np.zeros(1, dtype=np.int64))
-    with pytest.raises(TypeError, match="a hops matrix must be uint16"):
+        kernels.reach_max([discount.levels], [order], gains, np.zeros(1, dtype=np.int64))
+    with pytest.raises(TypeError, match="a levels matrix must be uint16"):
         kernels.reach_max(
-            [discount.hops.astype(np.int64)], [discount.order], gains, np.zeros(1, np.int64)
+            [discount.levels.astype(np.int64)], [discount.order], gains, np.zeros(1, np.int64)
         )
 
 

@@ -167,3 +167,16 @@ def test_target_moves_match_the_transition_matrix():
     combined = stats.combine_pvalues(p_values).pvalue
     assert combined > 1e-3
     assert min(p_values) > 1e-4
+
+
+@pytest.mark.parametrize("columns", [1, 2, 5, 7, 8, 13])
+def test_row_sums_are_numpys_bit_for_bit(columns):
+    rng = np.random.default_rng(columns)
+    # Gains span magnitudes, with exact zeros, as a batch's information gains do.
+    values = rng.random((3001, columns)) * 10.0 ** rng.integers(-12, 3, (3001, columns))
+    values[rng.random(values.shape) < 0.4] = 0.0
+    fast = model.row_sums(values)
+    assert np.array_equal(fast.view(np.int64), values.sum(axis=1).view(np.int64))
+    # Not merely close: the sum of the columns in another order differs in the last bits.
+    if columns > 2:
+        assert not np.array_equal(fast, np.roll(values, 1, axis=1).sum(axis=1))

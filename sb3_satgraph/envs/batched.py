@@ -134,7 +134,7 @@ class SATGraphVecEnv(VecEnv):
         self._started = True
         self._reset_seeds()
         self._reset_options()
-        infos = self._infos(np.zeros(self.num_envs, dtype=bool))
+        infos = self._infos(np.zeros(self.num_envs, dtype=bool), after_step=False)
         self.reset_infos = infos
         return self._builder.build(self.world)
 
@@ -171,11 +171,9 @@ class SATGraphVecEnv(VecEnv):
             self.world.reset([self._episode_seed(b) for b in finished], finished)
             self._builder.attach(self.world)
             observation = self._builder.build(self.world)
-            fresh = self._infos(np.zeros(self.num_envs, dtype=bool))
+            fresh = self._infos(np.zeros(self.num_envs, dtype=bool), after_step=False)
             for b in finished:
                 self.reset_infos[b] = fresh[b]
-        for b in range(self.num_envs):
-            infos[b].setdefault("TimeLimit.truncated", False)
         return observation, result.rewards.astype(np.float32), dones, infos
 
     def _single_step(self, action: Any) -> VecEnvStepReturn:
@@ -238,8 +236,10 @@ class SATGraphVecEnv(VecEnv):
             self._generators[slot] = seeding.np_random(seed)[0]
         return int(self._generators[slot].integers(2**63 - 1))
 
-    def _infos(self, invalid: np.ndarray) -> list[dict[str, Any]]:
-        """Each slot's ``info``, as :func:`~sb3_satgraph.envs.satgraph_env.world_info`."""
+    def _infos(self, invalid: np.ndarray, after_step: bool = True) -> list[dict[str, Any]]:
+        """Each slot's ``info``, as :func:`~sb3_satgraph.envs.satgraph_env.world_info`;
+        ``after_step`` adds SB3's ``"TimeLimit.truncated": False`` (a finished slot's is
+        set by the caller)."""
         world, cfg = self.world, self.config
         starts = world.segments.starts
         coordinates = self._builder.coordinates
@@ -259,6 +259,7 @@ class SATGraphVecEnv(VecEnv):
             world.t.tolist(),
             strict=True,
         )
+        truncated = {"TimeLimit.truncated": False} if after_step else {}
         infos = [
             {
                 "search_entropy": search,
@@ -269,6 +270,7 @@ class SATGraphVecEnv(VecEnv):
                 "targets": slot_targets,
                 "invalid_action": flag,
                 "step": step,
+                **truncated,
             }
             for search, track, discovered, count, robot, slot_targets, flag, step in columns
         ]

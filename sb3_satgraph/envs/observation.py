@@ -311,10 +311,10 @@ _FIRST = np.zeros(1, dtype=np.int64)
 class ReachDiscount:
     """One graph's ``reach_gain`` discount ``1 / (1 + hops(k, g))``.
 
-    The C kernel (:func:`~sb3_satgraph.world.kernels.reach_max`) reads the hop counts as
-    uint16 (2 bytes a pair, so that a batch's graphs stay in cache), looks the discount up,
-    and scans each node's nodes nearest first (``order``) until no farther gain can win;
-    the numpy path multiplies by the float64 matrix, built on its first use. Both give the
+    The C kernel (:func:`~sb3_satgraph.world.kernels.reach_max`) scans each node's nodes
+    nearest first (``order``) with their hop counts (``levels``, uint16: 2 bytes a pair,
+    read front to back) until no farther gain can win, and looks the discount up; the
+    numpy path multiplies by the float64 matrix, built on its first use. Both give the
     same numbers.
 
     Parameters
@@ -328,8 +328,10 @@ class ReachDiscount:
         self._hop_distances = hop_distances
         self._matrix: np.ndarray | None = None
         # MAX_HOP_NODES keeps every hop count below 2**16.
-        self.hops = hop_distances.astype(np.uint16)
-        self.order = np.argsort(self.hops, axis=1, kind="stable").astype(np.uint16)
+        hops = hop_distances.astype(np.uint16)
+        order = np.argsort(hops, axis=1, kind="stable")
+        self.order = order.astype(np.uint16)
+        self.levels = np.take_along_axis(hops, order, axis=1)
 
     @property
     def matrix(self) -> np.ndarray:
@@ -342,7 +344,7 @@ class ReachDiscount:
 def reach_gains(discount: ReachDiscount, gains: np.ndarray) -> np.ndarray:
     """The ``reach_gain`` channel: ``max_g gains_g / (1 + hops(k, g))`` for every node k."""
     if kernels.available():
-        return kernels.reach_max([discount.hops], [discount.order], gains, _FIRST)
+        return kernels.reach_max([discount.levels], [discount.order], gains, _FIRST)
     return (discount.matrix * gains[None, :]).max(axis=1)
 
 
@@ -353,7 +355,7 @@ def segmented_reach_gains(
     discount."""
     if kernels.available():
         return kernels.reach_max(
-            [d.hops for d in discounts], [d.order for d in discounts], gains, segments.starts
+            [d.levels for d in discounts], [d.order for d in discounts], gains, segments.starts
         )
     return np.concatenate(
         [

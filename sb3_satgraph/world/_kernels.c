@@ -24,7 +24,7 @@
 #include <string.h>
 
 /* Bumped whenever a function's arguments or meaning change: kernels.py refuses a stale build. */
-#define KERNELS_VERSION 5
+#define KERNELS_VERSION 6
 
 /* scipy.special.entr for a probability: -x log x, 0 at 0. */
 static inline double entr(double x)
@@ -134,13 +134,16 @@ static int expected_entropy_episode(const int64_t *indptr, const void *indices, 
 /* out[k] = max over j of table[hops[k, j]] * gains[j], for the n nodes of one graph:
  * the reach_gain channel, with the discount 1 / (1 + hops) looked up in table (the same
  * float64 values as the numpy path's discount matrix) and table decreasing. order[k] lists
- * the nodes by their hops from k, nearest first. With gains in [0, G], no node h or more
- * hops away can give more than table[h] G, so k's scan stops at the first such level that
- * cannot beat the best product so far: the maximum is the full scan's (the maximum of
- * the same products does not depend on the order they are compared in), and a state
- * whose large gains lie near every node costs far fewer than n products a node. A
- * negative or NaN gain scans every node. */
-static int reach_max(const uint16_t *hops, const uint16_t *order, const double *table,
+ * the nodes by their hops from k, nearest first (k itself, 0 hops, the first), and
+ * levels[k] those hop counts (levels[k, t] = hops[k, order[k, t]]), so that a scan reads
+ * two rows front to back instead of hops[k] at scattered nodes: a batch's rows do not
+ * stay in cache. With gains in [0, G], no node h or more hops away can give more than
+ * table[h] G, so k's scan stops at the first such level that cannot beat the best product
+ * so far: the maximum is the full scan's (the maximum of the same products does not
+ * depend on the order they are compared in), and a state whose large gains lie near
+ * every node costs far fewer than n products a node. A negative or NaN gain scans every
+ * node. */
+static int reach_max(const uint16_t *levels, const uint16_t *order, const double *table,
                      const double *gains, int64_t n, double *out)
 {
     double largest = 0.0;
@@ -150,22 +153,58 @@ static int reach_max(const uint16_t *hops, const uint16_t *order, const double *
         else if (gains[j] > largest) largest = gains[j];
     }
     for (int64_t k = 0; k < n; ++k) {
-        const uint16_t *h = hops + k * n, *nearest = order + k * n;
+        /* k itself, 0 hops away, first: where no node 1 hop or more away can beat it
+         * (a node inside every unseen area, mostly), k's rows are not read at all. */
+        if (bounded && table[1] * largest <= table[0] * gains[k]) {
+            out[k] = table[0] * gains[k];
+            continue;
+        }
+        const uint16_t *h = levels + k * n, *nearest = order + k * n;
         if (nearest[0] >= n) return 1;
-        double best = table[h[nearest[0]]] * gains[nearest[0]];
+        double best = table[h[0]] * gains[nearest[0]];
         int64_t level = -1;
         for (int64_t t = 1; t < n; ++t) {
             const int64_t j = nearest[t];
             if (j >= n) return 1;
-            const double discount = table[h[j]];
-            if (h[j] != level) {
+            const double discount = table[h[t]];
+            if (h[t] != level) {
                 if (bounded && discount * largest <= best) break;
-                level = h[j];
+                level = h[t];
             }
             const double value = discount * gains[j];
             best = value > best ? value : best;
         }
         out[k] = best;
+    }
+    return 0;
+}
+
+/* out[s, v] = the fewest edges from s to v along the n x k neighbour table (-1 slots
+ * empty), -1 where v cannot be reached: one breadth-first search from every node, the
+ * integers scipy's shortest_path(unweighted=True) gives on the same directed edges.
+ * queue holds n nodes. Returns 1 if a neighbour lies outside [-1, n). */
+static int hop_counts(const int64_t *neighbors, int64_t n, int64_t k, int64_t *queue,
+                      int64_t *out)
+{
+    for (int64_t i = 0; i < n * k; ++i)
+        if (neighbors[i] < -1 || neighbors[i] >= n) return 1;
+    for (int64_t s = 0; s < n; ++s) {
+        int64_t *row = out + s * n;
+        for (int64_t v = 0; v < n; ++v) row[v] = -1;
+        row[s] = 0;
+        queue[0] = s;
+        int64_t head = 0, tail = 1;
+        while (head < tail) {
+            const int64_t u = queue[head++], next = row[u] + 1;
+            const int64_t *adjacent = neighbors + u * k;
+            for (int64_t i = 0; i < k; ++i) {
+                const int64_t v = adjacent[i];
+                if (v >= 0 && row[v] < 0) {
+                    row[v] = next;
+                    queue[tail++] = v;
+                }
+            }
+        }
     }
     return 0;
 }
@@ -326,11 +365,11 @@ done:
 
 static PyObject *py_reach_max(PyObject *self, PyObject *args)
 {
-    PyObject *o_hops, *o_orders, *o_table, *o_gains, *o_starts, *o_out;
-    if (!PyArg_ParseTuple(args, "OOOOOO:reach_max", &o_hops, &o_orders, &o_table, &o_gains,
+    PyObject *o_levels, *o_orders, *o_table, *o_gains, *o_starts, *o_out;
+    if (!PyArg_ParseTuple(args, "OOOOOO:reach_max", &o_levels, &o_orders, &o_table, &o_gains,
                           &o_starts, &o_out))
         return NULL;
-    PyObject *discounts = PySequence_Fast(o_hops, "reach_max: hops must be a list");
+    PyObject *discounts = PySequence_Fast(o_levels, "reach_max: levels must be a list");
     if (!discounts) return NULL;
     PyObject *orders = PySequence_Fast(o_orders, "reach_max: orders must be a list");
     if (!orders) {
@@ -356,13 +395,13 @@ static PyObject *py_reach_max(PyObject *self, PyObject *args)
     if (ITEMS(starts) != B || PySequence_Fast_GET_SIZE(orders) != B ||
         ITEMS(out) != ITEMS(gains)) {
         PyErr_SetString(PyExc_ValueError,
-                        "reach_max: one start and one order per hops matrix, out as long as "
+                        "reach_max: one start and one order per levels matrix, out as long as "
                         "gains");
         goto done;
     }
     for (; got < B; ++got)
         if (get_array(PySequence_Fast_GET_ITEM(discounts, got), &blocks[got], 'H', 0, 0,
-                      "a hops matrix"))
+                      "a levels matrix"))
             goto done;
     for (; got_orders < B; ++got_orders)
         if (get_array(PySequence_Fast_GET_ITEM(orders, got_orders), &nearest[got_orders], 'H',
@@ -374,7 +413,7 @@ static PyObject *py_reach_max(PyObject *self, PyObject *args)
         if (n < 1 || blocks[b].shape[1] != n || ITEMS(nearest[b]) != n * n || first[b] < 0 ||
             first[b] + n > ITEMS(gains)) {
             PyErr_SetString(PyExc_ValueError,
-                            "reach_max: each hops and order matrix is (n, n), its graph's n "
+                            "reach_max: each levels and order matrix is (n, n), its graph's n "
                             "nodes inside gains from its start");
             goto done;
         }
@@ -406,6 +445,45 @@ done:
     return result;
 }
 
+/* hop_counts(neighbors, out): out (n, n) int64 = the hop counts along neighbors (n, k)
+ * int64, -1 where unreachable. */
+static PyObject *py_hop_counts(PyObject *self, PyObject *args)
+{
+    PyObject *o_neighbors, *o_out;
+    if (!PyArg_ParseTuple(args, "OO:hop_counts", &o_neighbors, &o_out)) return NULL;
+    Py_buffer neighbors = {0}, out = {0};
+    PyObject *result = NULL;
+    int64_t *queue = NULL;
+    if (get_array(o_neighbors, &neighbors, 'l', 0, 0, "neighbors") ||
+        get_array(o_out, &out, 'l', 1, 0, "out"))
+        goto done;
+    const int64_t n = neighbors.ndim == 2 ? neighbors.shape[0] : -1;
+    if (n < 1 || ITEMS(out) != n * n) {
+        PyErr_SetString(PyExc_ValueError,
+                        "hop_counts: neighbors must be (n, k) with n >= 1, out (n, n)");
+        goto done;
+    }
+    queue = malloc((size_t)n * sizeof(int64_t));
+    if (!queue) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    int bad = 0;
+    Py_BEGIN_ALLOW_THREADS;
+    bad = hop_counts(neighbors.buf, n, neighbors.shape[1], queue, out.buf);
+    Py_END_ALLOW_THREADS;
+    if (bad) {
+        PyErr_SetString(PyExc_ValueError, "hop_counts: a neighbour lies outside [-1, n)");
+        goto done;
+    }
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    free(queue);
+    PyBuffer_Release(&neighbors), PyBuffer_Release(&out);
+    return result;
+}
+
 static PyMethodDef kernel_methods[] = {
     {"expected_entropy", py_expected_entropy, METH_VARARGS,
      "expected_entropy(indptr, indices, data, beliefs, terms, entropies, starts, p_detect, "
@@ -414,8 +492,11 @@ static PyMethodDef kernel_methods[] = {
     {"entropy_terms", py_entropy_terms, METH_VARARGS,
      "entropy_terms(beliefs, ln2, out): out = scipy.special.entr(beliefs) / ln2."},
     {"reach_max", py_reach_max, METH_VARARGS,
-     "reach_max(discounts, gains, starts, out): out[k] = max_g discount[k, g] gains[g] per "
-     "graph."},
+     "reach_max(levels, orders, table, gains, starts, out): out[k] = max_g table[hops[k, g]] "
+     "gains[g] per graph, each row's nodes nearest first (orders) with their hops (levels)."},
+    {"hop_counts", py_hop_counts, METH_VARARGS,
+     "hop_counts(neighbors, out): out (n, n) int64 the fewest edges from each node to each "
+     "along the (n, k) neighbour table, -1 where unreachable."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -15,6 +15,8 @@ from enum import IntEnum
 import numpy as np
 import scipy.sparse as sp
 
+from sb3_satgraph.world import kernels
+
 
 class Action(IntEnum):
     """The robot's moves, the env's ``Discrete(4)`` actions. North is +row."""
@@ -264,10 +266,13 @@ class WorldGraph:
                     f"{16 * self.num_nodes**2 / 2**30:.1f} GiB; planners and the reach_gain "
                     f"channel take maps of at most {MAX_HOP_NODES} free nodes"
                 )
-            from scipy.sparse.csgraph import shortest_path
+            if kernels.available() and self.num_nodes:
+                self._hops = kernels.hop_counts(self.neighbors)
+            else:
+                from scipy.sparse.csgraph import shortest_path
 
-            hops = shortest_path(self.adjacency, method="D", unweighted=True)
-            self._hops = np.where(np.isfinite(hops), hops, -1).astype(np.int64)
+                hops = shortest_path(self.adjacency, method="D", unweighted=True)
+                self._hops = np.where(np.isfinite(hops), hops, -1).astype(np.int64)
         return self._hops
 
     def move(self, nodes: np.ndarray | int, slots: np.ndarray | int) -> np.ndarray:

@@ -29,10 +29,17 @@ import numpy as np
 from sb3_satgraph import native_switch
 from sb3_satgraph.native_switch import disabled
 
-__all__ = ["available", "disabled", "entropy_terms", "expected_entropy", "reach_max"]
+__all__ = [
+    "available",
+    "disabled",
+    "entropy_terms",
+    "expected_entropy",
+    "hop_counts",
+    "reach_max",
+]
 
 #: ``_kernels.VERSION`` of the C file this module was written for.
-_VERSION = 5
+_VERSION = 6
 
 
 def _load() -> tuple[object | None, str]:
@@ -123,17 +130,28 @@ HOP_DISCOUNTS = 1.0 / (1.0 + np.arange(2**16, dtype=np.float64))
 
 
 def reach_max(
-    hops: list[np.ndarray], orders: list[np.ndarray], gains: np.ndarray, starts: np.ndarray
+    levels: list[np.ndarray], orders: list[np.ndarray], gains: np.ndarray, starts: np.ndarray
 ) -> np.ndarray:
     """``max_g gains[g] / (1 + hops[k, g])`` (the discount looked up in
     :data:`HOP_DISCOUNTS`) for every node k of B graphs end to end.
 
-    ``hops[b]`` is graph b's C-contiguous uint16 ``(n, n)`` hop counts and ``orders[b]``
-    each row's nodes by hop count, nearest first (``argsort(hops, axis=1)`` as uint16: the
-    kernel's scan stops early by it, so any other order gives wrong maxima); its n nodes
-    start at ``starts[b]`` (int64) on the node axis of ``gains``."""
+    ``orders[b]`` is graph b's C-contiguous uint16 ``(n, n)`` nodes of each row by hop
+    count, nearest first (``argsort(hops, axis=1)`` as uint16: the kernel's scan stops
+    early by it, so any other order gives wrong maxima), and ``levels[b]`` their hop
+    counts, ``take_along_axis(hops, order, 1)`` as uint16; its n nodes start at
+    ``starts[b]`` (int64) on the node axis of ``gains``."""
     out = np.empty(len(gains))
     _MODULE.reach_max(
-        hops, orders, HOP_DISCOUNTS, np.ascontiguousarray(gains, dtype=np.float64), starts, out
+        levels, orders, HOP_DISCOUNTS, np.ascontiguousarray(gains, dtype=np.float64), starts, out
     )
+    return out
+
+
+def hop_counts(neighbors: np.ndarray) -> np.ndarray:
+    """``(n, n)`` int64 fewest edges from each node to each along the ``(n, k)`` int64
+    neighbour table (-1 an empty slot), -1 where unreachable: a breadth-first search from
+    every node, the integers of ``scipy.sparse.csgraph.shortest_path(unweighted=True)``."""
+    neighbors = np.ascontiguousarray(neighbors, dtype=np.int64)
+    out = np.empty((len(neighbors), len(neighbors)), dtype=np.int64)
+    _MODULE.hop_counts(neighbors, out)
     return out

@@ -315,10 +315,9 @@ def update_segmented_beliefs(
             entropies[rows, episodes] = belief_entropy(values, pairs)
     if is_detected.any():
         entropies = entropies.copy() if entropies is belief_entropies else entropies
-        for row, episode in zip(*is_detected.nonzero(), strict=True):
-            first, size = segments.starts[episode], segments.sizes[episode]
-            beliefs[row, first : first + size] = 0.0
-            beliefs[row, detected_at[row, episode]] = 1.0
+        rows, episodes = is_detected.nonzero()
+        beliefs.flat[segments.flat_index(rows, episodes)] = 0.0
+        beliefs[rows, detected_at[rows, episodes]] = 1.0
         entropies[is_detected] = 0.0
     return changed, entropies
 
@@ -456,8 +455,28 @@ def viewpoint_gains(
     if beliefs is not None and len(beliefs) and w_track:
         if information is None:
             information = information_gains(beliefs, view, p_detect, belief_entropies, segments)
-        gain += w_track * information.sum(axis=1)
+        gain += w_track * row_sums(information)
     return gain
+
+
+#: numpy sums a row of fewer than 8 entries front to back (its pairwise summation starts
+#: at 8 partial sums); a row sum column by column is then the same additions.
+_FRONT_TO_BACK_COLUMNS = 8
+
+
+def row_sums(values: np.ndarray) -> np.ndarray:
+    """``values.sum(axis=1)`` of a 2-D float array, the same bits.
+
+    numpy reduces a short row with one call of its inner loop per row; with fewer than
+    :data:`_FRONT_TO_BACK_COLUMNS` columns (the target slots of an information-gain array)
+    the same additions in the same order run as a few whole-column additions, several
+    times faster on a batch's ``(N_total, M)`` gains. Wider arrays go to numpy."""
+    if values.ndim != 2 or not 0 < values.shape[1] < _FRONT_TO_BACK_COLUMNS:
+        return values.sum(axis=1)
+    total = values[:, 0].copy()
+    for column in range(1, values.shape[1]):
+        total += values[:, column]
+    return total
 
 
 def information_gains(
