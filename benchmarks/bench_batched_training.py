@@ -9,10 +9,13 @@ Each comparison runs the same work twice in one process, one right after the oth
   epochs, ``target_kl`` 0.01, the three extra channels, the pooled abstract input) on
   rl-zoo's ``DummyVecEnv`` and on
   :class:`~sb3_satgraph.envs.SATGraphVecEnv` (the same episodes): wall-clock, split
-  into rollouts and SGD;
+  into rollouts and SGD, and the env's share of the rollouts (its ``step`` calls);
 * ``satgraph-imitate``'s run (greedy teacher, 8 chunks, ``--rounds`` rounds of 4000
   states, the same observation) with each round labelled chunk by chunk and in lockstep
   on the batched world (the same labels): wall-clock, split into labelling and fitting.
+
+Each comparison ends with Amdahl's bound: the end-to-end ratio to the unbatched run if
+the env's steps (PPO) or the whole labelling (imitation) took no time at all.
 """
 
 from __future__ import annotations
@@ -57,6 +60,8 @@ def bench_ppo(batched: bool, steps: int) -> tuple[float, dict]:
         for key in ("n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "ent_coef")
         if key in entry
     }
+    seconds = {"env": 0.0}
+    env.step_wait = _timed(env.step_wait, seconds, "env")
     model = TimedPPO(
         SATGraphPolicy,
         env,
@@ -71,7 +76,20 @@ def bench_ppo(batched: bool, steps: int) -> tuple[float, dict]:
     )
     start = time.perf_counter()
     model.learn(steps)
-    return time.perf_counter() - start, model.seconds
+    return time.perf_counter() - start, {**model.seconds, **seconds}
+
+
+def _timed(function, seconds: dict, key: str):
+    """``function``, adding the wall-clock of each call to ``seconds[key]``."""
+
+    def timed(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return function(*args, **kwargs)
+        finally:
+            seconds[key] += time.perf_counter() - start
+
+    return timed
 
 
 def bench_imitation(batched: bool, rounds: int) -> tuple[float, dict]:
@@ -89,20 +107,11 @@ def bench_imitation(batched: bool, rounds: int) -> tuple[float, dict]:
     seconds = {"labelling": 0.0, "fitting": 0.0}
     collect, fit = imitation.collect_round, imitation.fit
 
-    def timed_collect(*args, **kwargs):
-        kwargs["batched"] = batched
-        start = time.perf_counter()
-        result = collect(*args, **kwargs)
-        seconds["labelling"] += time.perf_counter() - start
-        return result
+    def batched_collect(*args, **kwargs):
+        return collect(*args, **{**kwargs, "batched": batched})
 
-    def timed_fit(*args, **kwargs):
-        start = time.perf_counter()
-        result = fit(*args, **kwargs)
-        seconds["fitting"] += time.perf_counter() - start
-        return result
-
-    imitation.collect_round, imitation.fit = timed_collect, timed_fit
+    imitation.collect_round = _timed(batched_collect, seconds, "labelling")
+    imitation.fit = _timed(fit, seconds, "fitting")
     try:
         start = time.perf_counter()
         with tempfile.TemporaryDirectory() as work_dir:
@@ -146,6 +155,13 @@ def report(title: str, rows: dict, parts: tuple[str, str], before: str, part: st
         f"{title}, batched / {before}: x{slow / fast:.2f} end to end, "
         f"x{slow_parts[key] / fast_parts[key]:.2f} on {part}"
     )
+    # Amdahl: what the env could give at most, if it cost nothing at all.
+    free = "env" if "env" in slow_parts else key
+    for kind, (total, seconds) in rows.items():
+        print(
+            f"{title}, {kind:14s}: {free} {seconds[free]:5.1f} s; with it free at most "
+            f"x{slow / (total - seconds[free]):.2f} of {before} end to end"
+        )
 
 
 if __name__ == "__main__":

@@ -315,8 +315,8 @@ def update_segmented_beliefs(
             entropies[rows, episodes] = belief_entropy(values, pairs)
     if is_detected.any():
         entropies = entropies.copy() if entropies is belief_entropies else entropies
+        np.copyto(beliefs, 0.0, where=segments.spread(is_detected))
         rows, episodes = is_detected.nonzero()
-        beliefs.flat[segments.flat_index(rows, episodes)] = 0.0
         beliefs[rows, detected_at[rows, episodes]] = 1.0
         entropies[is_detected] = 0.0
     return changed, entropies

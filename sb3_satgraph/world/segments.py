@@ -65,15 +65,11 @@ class Segments:
     ) -> tuple[np.ndarray, Segments]:
         """Row ``rows[i]``'s nodes of episode ``episodes[i]`` of ``(M, N_total)`` values,
         end to end, and where each pair lies in the result."""
-        return values.ravel()[self.flat_index(rows, episodes)], Segments(self.sizes[episodes])
-
-    def flat_index(self, rows: np.ndarray, episodes: np.ndarray) -> np.ndarray:
-        """Where row ``rows[i]``'s nodes of episode ``episodes[i]`` lie in a C-ordered
-        ``(M, N_total)`` array's flat view, pair after pair."""
         sizes = self.sizes[episodes]
         ends = np.cumsum(sizes)
         first = np.asarray(rows) * self.total + self.starts[episodes]
-        return np.arange(ends[-1] if len(ends) else 0) + np.repeat(first - (ends - sizes), sizes)
+        index = np.arange(ends[-1]) + np.repeat(first - (ends - sizes), sizes)
+        return values.ravel()[index], Segments(sizes)
 
     def split(self, values: np.ndarray) -> list[np.ndarray]:
         """The episodes' views of ``(..., N_total)`` values along the last axis."""
