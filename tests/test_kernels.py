@@ -253,6 +253,87 @@ def test_hop_counts_follow_directed_edges_and_mark_the_unreachable():
         kernels._MODULE.hop_counts(neighbors.astype(np.float64), np.empty((4, 4), np.int64))
 
 
+def _segmented_update_case(rng, p_detect: float):
+    """Beliefs of 5 episodes (one of 300 nodes: sums past numpy's 128-value blocks) with
+    views of 1 to 160 nodes, known, undetected, detected and unknown slots, one belief
+    held wholly in its view (nothing left after a sure miss) and one wholly outside."""
+    sizes = np.array([40, 300, 9, 130, 60])
+    segments = Segments(sizes)
+    m = 4
+    beliefs = np.zeros((m, segments.total))
+    known = rng.random((m, len(sizes))) < 0.8
+    views, counts = [], []
+    for b, (first, size) in enumerate(zip(segments.starts, sizes, strict=True)):
+        count = int(rng.integers(1, min(size - 1, 160) + 1))  # something outside the view
+        view = np.sort(rng.choice(size, count, replace=False)) + first
+        views.append(view)
+        counts.append(count)
+        for row in range(m):
+            if known[row, b]:
+                values = rng.random(size) ** 4
+                values[rng.random(size) < 0.3] = 0.0
+                values[0] += 1e-3
+                beliefs[row, first : first + size] = values / values.sum()
+    # Slot 0 of episode 2: all its mass in view; slot 1 of episode 4: none of it.
+    known[0, 2] = known[1, 4] = True
+    beliefs[0, segments.starts[2] : segments.starts[2] + sizes[2]] = 0.0
+    beliefs[0, views[2]] = 1.0 / counts[2]
+    outside = slice(segments.starts[4], segments.starts[4] + sizes[4])
+    beliefs[1, outside] = 1.0
+    beliefs[1, views[4]] = 0.0
+    beliefs[1, outside] /= beliefs[1, outside].sum()
+    detected = np.full((m, len(sizes)), -1)
+    detected[2, 1] = views[1][0]
+    known[2, 1] = True
+    entropies = model.belief_entropy(beliefs, segments)
+    return beliefs, known, np.concatenate(views), detected, segments, entropies, np.array(counts)
+
+
+@needs_kernels
+@pytest.mark.parametrize("p_detect", [1.0, 0.7])
+def test_segmented_belief_update_is_the_numpy_paths_bit_for_bit(p_detect):
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        beliefs, known, views, detected, segments, entropies, counts = _segmented_update_case(
+            rng, p_detect
+        )
+        fast, slow = beliefs.copy(), beliefs.copy()
+        args = (known, views, detected, p_detect, segments, entropies)
+        changed, fast_entropies = model.update_segmented_beliefs(fast, *args, counts)
+        with kernels.disabled():
+            slow_changed, slow_entropies = model.update_segmented_beliefs(slow, *args, counts)
+        assert np.array_equal(changed, slow_changed) and changed.sum() >= 5
+        assert np.array_equal(fast.view(np.int64), slow.view(np.int64))
+        assert _same_bits(fast_entropies, slow_entropies)
+        # Still probabilities: every known belief sums to 1 in its episode.
+        sums = segments.sums(fast)[known]
+        np.testing.assert_allclose(sums, 1.0, rtol=1e-12)
+
+
+@needs_kernels
+def test_the_kernels_pairwise_sums_are_numpys_reduceat():
+    rng = np.random.default_rng(12)
+    # A miss with p_detect 0 keeps the view, so total is the row's reduceat sum itself.
+    for size in (1, 2, 7, 8, 9, 15, 16, 17, 127, 128, 129, 255, 256, 1000, 4099):
+        segments = Segments(np.array([size]))
+        beliefs = rng.random((1, size)) * 10.0 ** rng.integers(-9, 3, (1, size))
+        missed, total, terms, _ = kernels.miss_update(
+            beliefs.copy(),
+            np.ones((1, 1), bool),
+            np.zeros((1, 1), bool),
+            np.arange(size),
+            np.array([size]),
+            segments,
+            0.0,
+            model._LN2,
+        )
+        assert missed[0, 0]
+        expected = np.add.reduceat(beliefs, segments.starts, axis=1)
+        assert total[0, 0].view(np.int64) == expected[0, 0].view(np.int64), size
+        expected_terms = np.add.reduceat(special.entr(beliefs), [0], axis=1) / model._LN2
+        assert terms[0, 0].view(np.int64) == expected_terms[0, 0].view(np.int64), size
+
+
 @needs_kernels
 def test_bad_arrays_raise_errors_that_name_them():
     rng = np.random.default_rng(4)

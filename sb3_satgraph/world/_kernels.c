@@ -24,7 +24,7 @@
 #include <string.h>
 
 /* Bumped whenever a function's arguments or meaning change: kernels.py refuses a stale build. */
-#define KERNELS_VERSION 6
+#define KERNELS_VERSION 7
 
 /* scipy.special.entr for a probability: -x log x, 0 at 0. */
 static inline double entr(double x)
@@ -204,6 +204,85 @@ static int hop_counts(const int64_t *neighbors, int64_t n, int64_t k, int64_t *q
                     queue[tail++] = v;
                 }
             }
+        }
+    }
+    return 0;
+}
+
+/* numpy's pairwise summation of n doubles (its pairwise_sum for float64: fewer than 8
+ * front to back from 0, up to 128 in 8 partial sums, more split in two at a multiple of
+ * 8), so that a sum here has numpy's bits. */
+static double numpy_pairwise_sum(const double *a, int64_t n)
+{
+    if (n < 8) {
+        double res = 0.0;
+        for (int64_t i = 0; i < n; ++i) res += a[i];
+        return res;
+    }
+    if (n <= 128) {
+        double r[8];
+        for (int j = 0; j < 8; ++j) r[j] = a[j];
+        int64_t i;
+        for (i = 8; i < n - (n % 8); i += 8)
+            for (int j = 0; j < 8; ++j) r[j] += a[i + j];
+        double res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; ++i) res += a[i];
+        return res;
+    }
+    int64_t n2 = n / 2;
+    n2 -= n2 % 8;
+    return numpy_pairwise_sum(a, n2) + numpy_pairwise_sum(a + n2, n - n2);
+}
+
+/* One segment's sum as numpy.add.reduceat makes it: the first value plus the pairwise
+ * sum of the rest. */
+static inline double reduceat_sum(const double *a, int64_t n)
+{
+    return n > 1 ? a[0] + numpy_pairwise_sum(a + 1, n - 1) : a[0];
+}
+
+/* The miss part of model.update_segmented_beliefs for B episodes end to end: for each
+ * target slot m and episode b that is known, not detected now and has mass in its view
+ * (the view's beliefs, summed as reduceat sums them, > 0): missed[m, b] = 1; terms and
+ * terms_after = the view's -b log b before and after the miss (the beliefs times keep =
+ * 1 - p), each summed and then divided by ln2; the view's beliefs times keep written
+ * back; total = the episode's row summed afresh; and, unless total <= 0 (a belief left
+ * with nothing), the row divided by it. Pairs not missed are not touched (their missed
+ * 0, total and terms left as they are). scratch holds twice the largest view. Returns 1
+ * if a view node lies outside its episode. */
+static int miss_update(double *beliefs, int64_t M, int64_t N, int64_t B, const uint8_t *known,
+                       const uint8_t *detected, const int64_t *view_nodes,
+                       const int64_t *view_counts, const int64_t *starts, const int64_t *sizes,
+                       double keep, double ln2, int with_after, uint8_t *missed, double *total,
+                       double *terms, double *terms_after, double *scratch)
+{
+    int64_t first_view = 0;
+    for (int64_t b = 0; b < B; ++b) {
+        const int64_t count = view_counts[b], first = starts[b], size = sizes[b];
+        const int64_t *view = view_nodes + first_view;
+        first_view += count;
+        for (int64_t i = 0; i < count; ++i)
+            if (view[i] < first || view[i] >= first + size) return 1;
+        for (int64_t m = 0; m < M; ++m) {
+            const int64_t pair = m * B + b;
+            if (!known[pair] || detected[pair] || count == 0) continue;
+            double *row = beliefs + m * N;
+            double *values = scratch, *entropy_terms = scratch + count;
+            for (int64_t i = 0; i < count; ++i) values[i] = row[view[i]];
+            if (!(reduceat_sum(values, count) > 0.0)) continue;
+            missed[pair] = 1;
+            for (int64_t i = 0; i < count; ++i) entropy_terms[i] = entr(values[i]);
+            terms[pair] = reduceat_sum(entropy_terms, count) / ln2;
+            if (with_after) {
+                for (int64_t i = 0; i < count; ++i) entropy_terms[i] = entr(values[i] * keep);
+                terms_after[pair] = reduceat_sum(entropy_terms, count) / ln2;
+            }
+            for (int64_t i = 0; i < count; ++i) row[view[i]] = values[i] * keep;
+            double *episode = row + first;
+            const double sum = reduceat_sum(episode, size);
+            total[pair] = sum;
+            if (!(sum <= 0.0))
+                for (int64_t k = 0; k < size; ++k) episode[k] /= sum;
         }
     }
     return 0;
@@ -484,6 +563,82 @@ done:
     return result;
 }
 
+/* miss_update(beliefs, known, detected, view_nodes, view_counts, starts, sizes, keep, ln2,
+ * with_after, missed, total, terms, terms_after): see miss_update above. */
+static PyObject *py_miss_update(PyObject *self, PyObject *args)
+{
+    PyObject *o_beliefs, *o_known, *o_detected, *o_view, *o_counts, *o_starts, *o_sizes;
+    PyObject *o_missed, *o_total, *o_terms, *o_after;
+    double keep, ln2;
+    int with_after;
+    if (!PyArg_ParseTuple(args, "OOOOOOOddpOOOO:miss_update", &o_beliefs, &o_known,
+                          &o_detected, &o_view, &o_counts, &o_starts, &o_sizes, &keep, &ln2,
+                          &with_after, &o_missed, &o_total, &o_terms, &o_after))
+        return NULL;
+    Py_buffer beliefs = {0}, known = {0}, detected = {0}, view = {0}, counts = {0};
+    Py_buffer starts = {0}, sizes = {0}, missed = {0}, total = {0}, terms = {0}, after = {0};
+    PyObject *result = NULL;
+    double *scratch = NULL;
+    if (get_array(o_beliefs, &beliefs, 'd', 1, 0, "beliefs") ||
+        get_array(o_known, &known, '?', 0, 0, "known") ||
+        get_array(o_detected, &detected, '?', 0, 0, "detected") ||
+        get_array(o_view, &view, 'l', 0, 0, "view_nodes") ||
+        get_array(o_counts, &counts, 'l', 0, 0, "view_counts") ||
+        get_array(o_starts, &starts, 'l', 0, 0, "starts") ||
+        get_array(o_sizes, &sizes, 'l', 0, 0, "sizes") ||
+        get_array(o_missed, &missed, '?', 1, 0, "missed") ||
+        get_array(o_total, &total, 'd', 1, 0, "total") ||
+        get_array(o_terms, &terms, 'd', 1, 0, "terms") ||
+        get_array(o_after, &after, 'd', 1, 0, "terms_after"))
+        goto done;
+    const int64_t B = ITEMS(starts);
+    const int64_t M = beliefs.ndim == 2 ? beliefs.shape[0] : -1;
+    const int64_t N = beliefs.ndim == 2 ? beliefs.shape[1] : -1;
+    int64_t views = 0, largest = 0, bad = B < 1 || M < 0 || ITEMS(sizes) != B ||
+                                         ITEMS(counts) != B;
+    for (int64_t b = 0; !bad && b < B; ++b) {
+        const int64_t c = ((const int64_t *)counts.buf)[b];
+        const int64_t first = ((const int64_t *)starts.buf)[b];
+        const int64_t size = ((const int64_t *)sizes.buf)[b];
+        bad = c < 0 || size < 1 || first < 0 || first + size > N;
+        views += c;
+        largest = c > largest ? c : largest;
+    }
+    if (bad || views != ITEMS(view) || ITEMS(known) != M * B || ITEMS(detected) != M * B ||
+        ITEMS(missed) != M * B || ITEMS(total) != M * B || ITEMS(terms) != M * B ||
+        ITEMS(after) != M * B) {
+        PyErr_SetString(PyExc_ValueError,
+                        "miss_update: beliefs (M, N), known, detected and the outputs (M, B), "
+                        "one start, size and view count per episode inside N, the views end "
+                        "to end");
+        goto done;
+    }
+    scratch = malloc((size_t)(2 * largest + 1) * sizeof(double));
+    if (!scratch) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    int outside = 0;
+    Py_BEGIN_ALLOW_THREADS;
+    outside = miss_update(beliefs.buf, M, N, B, known.buf, detected.buf, view.buf, counts.buf,
+                          starts.buf, sizes.buf, keep, ln2, with_after, missed.buf, total.buf,
+                          terms.buf, after.buf, scratch);
+    Py_END_ALLOW_THREADS;
+    if (outside) {
+        PyErr_SetString(PyExc_ValueError, "miss_update: a view node lies outside its episode");
+        goto done;
+    }
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    free(scratch);
+    PyBuffer_Release(&beliefs), PyBuffer_Release(&known), PyBuffer_Release(&detected);
+    PyBuffer_Release(&view), PyBuffer_Release(&counts), PyBuffer_Release(&starts);
+    PyBuffer_Release(&sizes), PyBuffer_Release(&missed), PyBuffer_Release(&total);
+    PyBuffer_Release(&terms), PyBuffer_Release(&after);
+    return result;
+}
+
 static PyMethodDef kernel_methods[] = {
     {"expected_entropy", py_expected_entropy, METH_VARARGS,
      "expected_entropy(indptr, indices, data, beliefs, terms, entropies, starts, p_detect, "
@@ -494,6 +649,10 @@ static PyMethodDef kernel_methods[] = {
     {"reach_max", py_reach_max, METH_VARARGS,
      "reach_max(levels, orders, table, gains, starts, out): out[k] = max_g table[hops[k, g]] "
      "gains[g] per graph, each row's nodes nearest first (orders) with their hops (levels)."},
+    {"miss_update", py_miss_update, METH_VARARGS,
+     "miss_update(beliefs, known, detected, view_nodes, view_counts, starts, sizes, keep, ln2, "
+     "with_after, missed, total, terms, terms_after): the misses of "
+     "model.update_segmented_beliefs, in place."},
     {"hop_counts", py_hop_counts, METH_VARARGS,
      "hop_counts(neighbors, out): out (n, n) int64 the fewest edges from each node to each "
      "along the (n, k) neighbour table, -1 where unreachable."},

@@ -35,11 +35,12 @@ __all__ = [
     "entropy_terms",
     "expected_entropy",
     "hop_counts",
+    "miss_update",
     "reach_max",
 ]
 
 #: ``_kernels.VERSION`` of the C file this module was written for.
-_VERSION = 6
+_VERSION = 7
 
 
 def _load() -> tuple[object | None, str]:
@@ -145,6 +146,47 @@ def reach_max(
         levels, orders, HOP_DISCOUNTS, np.ascontiguousarray(gains, dtype=np.float64), starts, out
     )
     return out
+
+
+def miss_update(
+    beliefs: np.ndarray,
+    known: np.ndarray,
+    detected: np.ndarray,
+    view_nodes: np.ndarray,
+    view_counts: np.ndarray,
+    segments,
+    p_detect: float,
+    ln2: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """The misses of :func:`~sb3_satgraph.world.model.update_segmented_beliefs` on the
+    C-contiguous float64 ``(M, N_total)`` ``beliefs``, in place: each known, undetected
+    ``(M, B)`` pair with mass in its view is multiplied by ``1 - p_detect`` there and
+    renormalised (unless nothing is left). Returns ``(M, B)`` ``missed``, the missed
+    pairs' ``total`` (the mass before renormalising) and their view's entropy terms before
+    and after the miss (``terms_after`` None where ``p_detect`` is 1), summed as
+    ``numpy.add.reduceat`` sums them; the other pairs' entries are 0."""
+    shape = known.shape
+    missed = np.zeros(shape, dtype=bool)
+    total, terms = np.zeros(shape), np.zeros(shape)
+    with_after = p_detect < 1.0
+    terms_after = np.zeros(shape)
+    _MODULE.miss_update(
+        beliefs,
+        np.ascontiguousarray(known, dtype=bool),
+        np.ascontiguousarray(detected, dtype=bool),
+        np.ascontiguousarray(view_nodes, dtype=np.int64),
+        np.ascontiguousarray(view_counts, dtype=np.int64),
+        segments.starts,
+        segments.sizes,
+        1.0 - p_detect,
+        float(ln2),
+        with_after,
+        missed,
+        total,
+        terms,
+        terms_after,
+    )
+    return missed, total, terms, terms_after if with_after else None
 
 
 def hop_counts(neighbors: np.ndarray) -> np.ndarray:

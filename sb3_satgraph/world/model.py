@@ -271,28 +271,21 @@ def update_segmented_beliefs(
             np.append(np.searchsorted(fov_nodes, segments.starts), len(fov_nodes))
         )
     view_starts = np.cumsum(view_counts) - view_counts
-    groups = np.minimum(view_starts, len(fov_nodes) - 1)
-    in_view_beliefs = beliefs[:, fov_nodes]
-    # Mass in view > 0 has the same truth whatever order the sum takes.
-    in_view_mass = np.add.reduceat(in_view_beliefs, groups, axis=1)
-    in_view_mass[:, view_counts == 0] = 0.0
-    missed = known & ~is_detected & (in_view_mass > 0.0)
+    if kernels.available() and beliefs.dtype == np.float64 and beliefs.flags.c_contiguous:
+        missed, total, terms, terms_after = kernels.miss_update(
+            beliefs, known, is_detected, fov_nodes, view_counts, segments, p_detect, _LN2
+        )
+    else:
+        missed, total, terms, terms_after = _segmented_misses(
+            beliefs, known, is_detected, fov_nodes, view_counts, view_starts, p_detect, segments
+        )
+    if terms_after is None:
+        terms_after = 0.0
     changed = missed | is_detected
     entropies = belief_entropies
     if missed.any():
         entropies = belief_entropies.copy()
-        view_missed = np.repeat(missed, view_counts, axis=1)
-        after = in_view_beliefs * (1.0 - p_detect)
-        beliefs[:, fov_nodes] = np.where(view_missed, after, in_view_beliefs)
-        total = segments.sums(beliefs)
         exhausted = missed & (total <= 0.0)
-        # Beliefs that are not renormalised are divided by 1.0, which changes no bit.
-        normaliser = np.where(missed & ~exhausted, total, 1.0)
-        beliefs /= np.repeat(normaliser, segments.sizes, axis=1)
-        terms = np.add.reduceat(special.entr(in_view_beliefs), groups, axis=1) / _LN2
-        terms_after = 0.0
-        if p_detect < 1.0:
-            terms_after = np.add.reduceat(special.entr(after), groups, axis=1) / _LN2
         closed = missed & ~exhausted & (total >= CLOSED_FORM_MIN_SHARE)
         z = np.where(closed, total, 1.0)
         closed_form = (belief_entropies - terms + terms_after) / z + np.log2(z)
@@ -457,6 +450,42 @@ def viewpoint_gains(
             information = information_gains(beliefs, view, p_detect, belief_entropies, segments)
         gain += w_track * row_sums(information)
     return gain
+
+
+def _segmented_misses(
+    beliefs: np.ndarray,
+    known: np.ndarray,
+    is_detected: np.ndarray,
+    fov_nodes: np.ndarray,
+    view_counts: np.ndarray,
+    view_starts: np.ndarray,
+    p_detect: float,
+    segments: Segments,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """The misses of :func:`update_segmented_beliefs` in numpy (what
+    :func:`~sb3_satgraph.world.kernels.miss_update` computes in C): the missed pairs'
+    beliefs updated in place, and ``(missed, total, terms, terms_after)`` of every pair
+    (``terms_after`` None where ``p_detect`` is 1)."""
+    groups = np.minimum(view_starts, len(fov_nodes) - 1)
+    in_view_beliefs = beliefs[:, fov_nodes]
+    # Mass in view > 0 has the same truth whatever order the sum takes.
+    in_view_mass = np.add.reduceat(in_view_beliefs, groups, axis=1)
+    in_view_mass[:, view_counts == 0] = 0.0
+    missed = known & ~is_detected & (in_view_mass > 0.0)
+    if not missed.any():
+        return missed, in_view_mass, in_view_mass, None
+    view_missed = np.repeat(missed, view_counts, axis=1)
+    after = in_view_beliefs * (1.0 - p_detect)
+    beliefs[:, fov_nodes] = np.where(view_missed, after, in_view_beliefs)
+    total = segments.sums(beliefs)
+    # Beliefs that are not renormalised are divided by 1.0, which changes no bit.
+    normaliser = np.where(missed & ~(total <= 0.0), total, 1.0)
+    beliefs /= np.repeat(normaliser, segments.sizes, axis=1)
+    terms = np.add.reduceat(special.entr(in_view_beliefs), groups, axis=1) / _LN2
+    terms_after = None
+    if p_detect < 1.0:
+        terms_after = np.add.reduceat(special.entr(after), groups, axis=1) / _LN2
+    return missed, total, terms, terms_after
 
 
 #: numpy sums a row of fewer than 8 entries front to back (its pairwise summation starts
