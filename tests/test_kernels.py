@@ -311,6 +311,24 @@ def test_segmented_belief_update_is_the_numpy_paths_bit_for_bit(p_detect):
 
 
 @needs_kernels
+@pytest.mark.parametrize("slots", [1, 6, 20])
+def test_segmented_target_xi_is_the_einsums_bit_for_bit(slots):
+    rng = np.random.default_rng(slots)
+    segments = Segments(rng.integers(1, 300, 12))
+    beliefs = rng.random((slots, segments.total))
+    beliefs[rng.random(beliefs.shape) < 0.5] = 0.0
+    entropies = rng.random((slots, 12)) * 10.0 ** rng.integers(-5, 3, (slots, 12))
+    fast = model.target_xi(beliefs, entropies, segments)
+    with kernels.disabled():
+        slow = model.target_xi(beliefs, entropies, segments)
+    assert np.array_equal(fast.view(np.int64), slow.view(np.int64))
+    # Node by node the entropies of the beliefs that hold it, in its own episode.
+    node = int(segments.starts[3]) + 0
+    held = beliefs[:, node] > 0
+    assert fast[node] == pytest.approx(entropies[held, 3].sum(), rel=1e-12)
+
+
+@needs_kernels
 def test_the_kernels_pairwise_sums_are_numpys_reduceat():
     rng = np.random.default_rng(12)
     # A miss with p_detect 0 keeps the view, so total is the row's reduceat sum itself.

@@ -24,7 +24,7 @@
 #include <string.h>
 
 /* Bumped whenever a function's arguments or meaning change: kernels.py refuses a stale build. */
-#define KERNELS_VERSION 7
+#define KERNELS_VERSION 8
 
 /* scipy.special.entr for a probability: -x log x, 0 at 0. */
 static inline double entr(double x)
@@ -286,6 +286,24 @@ static int miss_update(double *beliefs, int64_t M, int64_t N, int64_t B, const u
         }
     }
     return 0;
+}
+
+/* out[k] = sum over target slots j of entropies[j, b] [beliefs[j, k] > 0], for each node k
+ * of episode b (B episodes end to end, (M, B) entropies): model.target_xi's
+ * einsum("jk,jk->k", the entropies spread over the nodes, beliefs > 0), added in its
+ * order, j after j from 0. */
+static void segmented_target_xi(const double *beliefs, const double *entropies, int64_t M,
+                                int64_t N, int64_t B, const int64_t *starts,
+                                const int64_t *sizes, double *out)
+{
+    for (int64_t k = 0; k < N; ++k) out[k] = 0.0;
+    for (int64_t b = 0; b < B; ++b)
+        for (int64_t j = 0; j < M; ++j) {
+            const double entropy = entropies[j * B + b];
+            const double *row = beliefs + j * N + starts[b];
+            double *xi = out + starts[b];
+            for (int64_t k = 0; k < sizes[b]; ++k) xi[k] += entropy * (double)(row[k] > 0.0);
+        }
 }
 
 /* ---- Python bindings --------------------------------------------------------------- */
@@ -639,6 +657,48 @@ done:
     return result;
 }
 
+/* target_xi(beliefs, entropies, starts, sizes, out): see segmented_target_xi above. */
+static PyObject *py_target_xi(PyObject *self, PyObject *args)
+{
+    PyObject *o_beliefs, *o_entropies, *o_starts, *o_sizes, *o_out;
+    if (!PyArg_ParseTuple(args, "OOOOO:target_xi", &o_beliefs, &o_entropies, &o_starts,
+                          &o_sizes, &o_out))
+        return NULL;
+    Py_buffer beliefs = {0}, entropies = {0}, starts = {0}, sizes = {0}, out = {0};
+    PyObject *result = NULL;
+    if (get_array(o_beliefs, &beliefs, 'd', 0, 0, "beliefs") ||
+        get_array(o_entropies, &entropies, 'd', 0, 0, "entropies") ||
+        get_array(o_starts, &starts, 'l', 0, 0, "starts") ||
+        get_array(o_sizes, &sizes, 'l', 0, 0, "sizes") ||
+        get_array(o_out, &out, 'd', 1, 0, "out"))
+        goto done;
+    const int64_t B = ITEMS(starts);
+    const int64_t N = ITEMS(out);
+    const int64_t M = N > 0 ? ITEMS(beliefs) / N : -1;
+    int bad = B < 1 || ITEMS(sizes) != B || M < 0 || M * N != ITEMS(beliefs) ||
+              ITEMS(entropies) != M * B;
+    for (int64_t b = 0; !bad && b < B; ++b) {
+        const int64_t first = ((const int64_t *)starts.buf)[b];
+        const int64_t size = ((const int64_t *)sizes.buf)[b];
+        bad = first < 0 || size < 0 || first + size > N;
+    }
+    if (bad) {
+        PyErr_SetString(PyExc_ValueError,
+                        "target_xi: beliefs (M, N), entropies (M, B), out (N,), one start and "
+                        "size per episode inside N");
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS;
+    segmented_target_xi(beliefs.buf, entropies.buf, M, N, B, starts.buf, sizes.buf, out.buf);
+    Py_END_ALLOW_THREADS;
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    PyBuffer_Release(&beliefs), PyBuffer_Release(&entropies), PyBuffer_Release(&starts);
+    PyBuffer_Release(&sizes), PyBuffer_Release(&out);
+    return result;
+}
+
 static PyMethodDef kernel_methods[] = {
     {"expected_entropy", py_expected_entropy, METH_VARARGS,
      "expected_entropy(indptr, indices, data, beliefs, terms, entropies, starts, p_detect, "
@@ -653,6 +713,9 @@ static PyMethodDef kernel_methods[] = {
      "miss_update(beliefs, known, detected, view_nodes, view_counts, starts, sizes, keep, ln2, "
      "with_after, missed, total, terms, terms_after): the misses of "
      "model.update_segmented_beliefs, in place."},
+    {"target_xi", py_target_xi, METH_VARARGS,
+     "target_xi(beliefs, entropies, starts, sizes, out): model.target_xi of B episodes end to "
+     "end into out."},
     {"hop_counts", py_hop_counts, METH_VARARGS,
      "hop_counts(neighbors, out): out (n, n) int64 the fewest edges from each node to each "
      "along the (n, k) neighbour table, -1 where unreachable."},

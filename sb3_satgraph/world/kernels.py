@@ -37,10 +37,11 @@ __all__ = [
     "hop_counts",
     "miss_update",
     "reach_max",
+    "target_xi",
 ]
 
 #: ``_kernels.VERSION`` of the C file this module was written for.
-_VERSION = 7
+_VERSION = 8
 
 
 def _load() -> tuple[object | None, str]:
@@ -187,6 +188,21 @@ def miss_update(
         terms_after,
     )
     return missed, total, terms, terms_after if with_after else None
+
+
+def target_xi(beliefs: np.ndarray, entropies: np.ndarray, segments) -> np.ndarray:
+    """:func:`~sb3_satgraph.world.model.target_xi` of B episodes end to end: float64
+    ``(M, N_total)`` ``beliefs``, ``(M, B)`` ``entropies``, the same numbers as its
+    ``einsum``."""
+    out = np.empty(beliefs.shape[-1])
+    _MODULE.target_xi(
+        np.ascontiguousarray(beliefs, dtype=np.float64),
+        np.ascontiguousarray(entropies, dtype=np.float64),
+        segments.starts,
+        segments.sizes,
+        out,
+    )
+    return out
 
 
 def hop_counts(neighbors: np.ndarray) -> np.ndarray:

@@ -44,6 +44,8 @@ def target_xi(
     """
     if segments is None:
         return belief_entropies @ (beliefs > 0)
+    if kernels.available() and beliefs.dtype == np.float64:
+        return kernels.target_xi(beliefs, belief_entropies, segments)
     return np.einsum("jk,jk->k", segments.spread(belief_entropies), beliefs > 0)
 
 
