@@ -6,16 +6,19 @@ beside the single env, with the thesis observation and with the shipped models' 
 channels.
 
 Run: ``make bench`` or ``python benchmarks/bench_env.py [--steps N] [--batched-only]
-[--batch-sizes 1,8,64,256]``; ``--profile B`` prints instead where 200 array steps of the
-batched env with the three channels at B slots spend their time (cProfile, after 20).
+[--batch-sizes 1,8,64,256] [--rounds 3]``; ``--profile B`` prints instead where 200
+array steps of the batched env with the three channels at B slots spend their time
+(cProfile, after 20).
 
 The batched figures are episode-steps per second summed over the B slots. Each ratio is to
-the single env (``gym.make``) with the same observation, timed in the same run just
-before. All slots of the batched env start together and, on ``sat`` (no termination),
-end together every ``max_steps`` (800) array steps; a measurement that covers fewer
-episode ends than that rate implies is charged the missing resets at the time of a full
-reset of its slots, timed apart, so that every figure includes its resets as the single
-env's does.
+the single env (``gym.make``) with the same observation: ``--rounds`` rounds (3) time the
+single env and then the batched env at each B in turn, a ratio is one round's batched
+rate over that round's single rate, and the figures printed are the rounds' medians.
+All slots of the batched env start together and, on ``sat`` (no termination), end
+together every ``max_steps`` (800) array steps; a measurement that covers fewer episode
+ends than that rate implies is charged the missing resets at the time of a full reset of
+its slots, timed apart, so that every figure includes its resets as the single env's
+does.
 """
 
 from __future__ import annotations
@@ -93,24 +96,37 @@ def bench_batched(num_envs: int, array_steps: int, seed: int = 0, **options) -> 
     }
 
 
-def batched_section(steps: int, batch_sizes: list[int]) -> None:
+def batched_section(steps: int, batch_sizes: list[int], rounds: int = 3) -> None:
+    """The single env, then the batched env at each B, ``rounds`` times in turn: each
+    ratio is a round's batched rate over the same round's single rate, so that a slow
+    spell of the machine falls on both sides of it; the figures are the rounds' medians."""
     print(
         "batched env, 15x15 cluttered sat, 6 targets, random valid actions, observation "
         "built every step (episode-steps/s summed over the slots, one process; "
-        "x = to the single env of the same observation)"
+        f"x = to the single env of the same observation, the median of {rounds} rounds "
+        "of both in turn, the rounds' range in brackets)"
     )
     for name, (options, (scale, power)) in OBSERVATIONS.items():
         single_steps = max(100, round(scale * steps))
-        single = bench_env(single_steps, **SAT, **options)
-        print(f"single  {name:<9}      : {single:10,.0f} steps/s ({single_steps:,} steps)")
-        for num_envs in batch_sizes:
-            array_steps = max(10, round(scale * steps * num_envs**power / num_envs))
-            r = bench_batched(num_envs, array_steps, **SAT, **options)
-            ratio = "x" + format(r["rate"] / single, ".2f")
+        singles, runs = [], {num_envs: [] for num_envs in batch_sizes}
+        for _ in range(rounds):
+            singles.append(bench_env(single_steps, **SAT, **options))
+            for num_envs in batch_sizes:
+                array_steps = max(10, round(scale * steps * num_envs**power / num_envs))
+                runs[num_envs].append(bench_batched(num_envs, array_steps, **SAT, **options))
+        print(
+            f"single  {name:<9}      : {np.median(singles):10,.0f} steps/s "
+            f"({rounds} x {single_steps:,} steps)"
+        )
+        for num_envs, results in runs.items():
+            rates = [r["rate"] for r in results]
+            ratios = [rate / single for rate, single in zip(rates, singles, strict=True)]
+            r = results[0]
             print(
-                f"batched {name:<9} B={num_envs:<4}: {r['rate']:10,.0f} steps/s {ratio:>6}  "
-                f"({r['array_steps']:,} array steps in "
-                f"{r['seconds']:.1f} s; a reset of all slots {r['reset_ms']:,.0f} ms, "
+                f"batched {name:<9} B={num_envs:<4}: {np.median(rates):10,.0f} steps/s "
+                f"x{np.median(ratios):.2f} [x{min(ratios):.2f}-x{max(ratios):.2f}]  "
+                f"({rounds} x {r['array_steps']:,} array steps; a reset of all slots "
+                f"{np.median([r['reset_ms'] for r in results]):,.0f} ms, "
                 f"one per {r['episode_length']} steps)"
             )
 
@@ -202,6 +218,9 @@ def main() -> None:
         help="comma-separated B of the batched env (default: 1,8,64,256)",
     )
     parser.add_argument(
+        "--rounds", type=int, default=3, help="rounds of the single and batched envs in turn"
+    )
+    parser.add_argument(
         "--profile", type=int, metavar="B", help="profile the batched env with channels at B"
     )
     args = parser.parse_args()
@@ -225,7 +244,7 @@ def main() -> None:
         print(f"env  ROS building map, 6 targets    : {rate:10,.0f} steps/s (one process)")
         team_section(args.steps)
     if batch_sizes:
-        batched_section(args.steps, batch_sizes)
+        batched_section(args.steps, batch_sizes, args.rounds)
 
 
 if __name__ == "__main__":

@@ -1,13 +1,14 @@
-/* C kernels of the observation channels' arithmetic, a CPython extension module
- * (sb3_satgraph/world/kernels.py wraps it; sb3_satgraph/world/model.py and
- * sb3_satgraph/envs/observation.py call it through that).
+/* C kernels of the observation channels' arithmetic, the batched world's sensing update
+ * and hop counts, a CPython extension module (sb3_satgraph/world/kernels.py wraps it;
+ * sb3_satgraph/world/model.py, graph.py and sb3_satgraph/envs/observation.py call it
+ * through that).
  *
  * They compute exactly what the numpy path computes, operation for operation and in the
  * same order, so that the results are equal bit for bit, not merely close: a greedy
  * planner's ties and a policy's observations must not depend on whether the module is
  * built. Hence no FMA contraction and no fast-math (setup.py compiles this file with
- * -ffp-contract=off), the sums run in the order scipy's CSR product runs them, and the
- * logarithm is libm's, as scipy.special.entr's is. What the kernels save is the numpy
+ * -ffp-contract=off), the sums run in the order scipy's CSR product or numpy's pairwise
+ * summation runs them, and the logarithm is libm's, as scipy.special.entr's is. What the kernels save is the numpy
  * path's temporaries and calls, the work on target slots with no belief mass in an
  * episode (their sums are +0 everywhere), and, for reach_gain, the products that cannot
  * be the maximum.

@@ -1,17 +1,22 @@
-"""The optional C kernels of the observation channels' arithmetic (``_kernels.c``).
+"""The optional C kernels (``_kernels.c``): the observation channels' arithmetic, the
+batched world's sensing update, and hop counts.
 
 With the three channels the shipped models read, the expected entropy after one sensing
 from every node (``view_gain``, and greedy's gains) and the ``reach_gain`` channel's
 ``(N, N)`` max-product were most of an env step: numpy makes a temporary and a call for
 each operation of the closed form, and multiplies every belief by every view, most of
-them zero. The kernels compute the same numbers, bit for bit (same operations in the same
-order, libm's logarithm as ``scipy.special.entr`` uses, no FMA contraction), in one pass
-that skips the nodes no belief holds.
+them zero. The batched world's belief update (:func:`miss_update`) and ``target_xi``
+were then whole-array passes over every target slot of every episode. The kernels
+compute the same numbers, bit for bit (same operations in the same order, numpy's
+pairwise summation where numpy sums, libm's logarithm as ``scipy.special.entr`` uses, no
+FMA contraction), in one pass that skips what holds no belief. :func:`hop_counts` is a
+breadth-first search per node, the integers of scipy's ``shortest_path``.
 
-:mod:`~sb3_satgraph.world.model` and :mod:`~sb3_satgraph.envs.observation` call them where
-:func:`available`, and their numpy code otherwise; ``tests/test_kernels.py`` checks that
-both give equal arrays. The library is built by ``setup.py`` where a C compiler is found
-(any CPU: the file needs no instruction set beyond the baseline), and switched off by
+:mod:`~sb3_satgraph.world.model`, :mod:`~sb3_satgraph.world.graph` and
+:mod:`~sb3_satgraph.envs.observation` call them where :func:`available`, and their numpy
+or scipy code otherwise; ``tests/test_kernels.py`` checks that both give equal arrays.
+The library is built by ``setup.py`` where a C compiler is found (any CPU: the file
+needs no instruction set beyond the baseline), and switched off by
 ``SATGRAPH_NATIVE=0`` (read at import; the same switch as the policy's kernels) or, for a
 block, by :func:`disabled`.
 
