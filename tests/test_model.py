@@ -175,6 +175,7 @@ def test_row_sums_are_numpys_bit_for_bit(columns):
     # Gains span magnitudes, with exact zeros, as a batch's information gains do.
     values = rng.random((3001, columns)) * 10.0 ** rng.integers(-12, 3, (3001, columns))
     values[rng.random(values.shape) < 0.4] = 0.0
+    values[:5] = -0.0  # rows of negative zeros: numpy's sum gives +0.0
     fast = model.row_sums(values)
     assert np.array_equal(fast.view(np.int64), values.sum(axis=1).view(np.int64))
     # Not merely close: the sum of the columns in another order differs in the last bits.

@@ -504,7 +504,7 @@ def row_sums(values: np.ndarray) -> np.ndarray:
     times faster on a batch's ``(N_total, M)`` gains. Wider arrays go to numpy."""
     if values.ndim != 2 or not 0 < values.shape[1] < _FRONT_TO_BACK_COLUMNS:
         return values.sum(axis=1)
-    total = values[:, 0].copy()
+    total = 0.0 + values[:, 0]  # numpy's sum starts at 0.0, which turns a -0.0 into 0.0
     for column in range(1, values.shape[1]):
         total += values[:, column]
     return total
