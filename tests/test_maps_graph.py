@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from PIL import Image
 
+import sb3_satgraph  # noqa: F401  (registers the envs)
 from sb3_satgraph.world.graph import DIRECTIONS, LatticeGraph
 from sb3_satgraph.world.maps import cluttered_map, largest_free_component, load_user_map
 from sb3_satgraph.world.sensing import field_of_view
@@ -102,3 +105,61 @@ def test_line_of_sight_hides_nodes_behind_a_wall(line_of_sight):
     behind = {(3, 4)}
     assert behind <= seen if not line_of_sight else not behind & seen
     assert (3, 2) in seen and (3, 0) in seen
+
+
+def _scipy_csr(rows, cols, values, size):
+    matrix = sp.csr_matrix((values, (rows, cols)), shape=(size, size))
+    matrix.sort_indices()
+    return matrix
+
+
+def _same_arrays(a, b) -> bool:
+    return a.shape == b.shape and all(
+        np.array_equal(getattr(a, k), getattr(b, k)) and getattr(a, k).dtype == getattr(b, k).dtype
+        for k in ("indptr", "indices", "data")
+    )
+
+
+@pytest.mark.parametrize("dtype", [bool, np.float64])
+def test_csr_from_pairs_builds_scipys_arrays(dtype):
+    from sb3_satgraph.world.sparse import csr_from_pairs
+
+    rng = np.random.default_rng(7)
+    size = 50
+    pairs = rng.permutation(np.stack(np.nonzero(rng.random((size, size)) < 0.1), axis=1))
+    values = (rng.random(len(pairs)) + 0.5).astype(dtype)
+    built = csr_from_pairs(pairs[:, 0], pairs[:, 1], values, size)
+    assert _same_arrays(built, _scipy_csr(pairs[:, 0], pairs[:, 1], values, size))
+    # A repeated pair is summed, as scipy sums it; no pairs at all is an empty matrix.
+    twice, again = np.concatenate([pairs, pairs[:3]]), np.concatenate([values, values[:3]])
+    summed = csr_from_pairs(twice[:, 0], twice[:, 1], again, size)
+    assert _same_arrays(summed, _scipy_csr(twice[:, 0], twice[:, 1], again, size))
+    empty = csr_from_pairs(np.zeros(0, int), np.zeros(0, int), np.zeros(0, dtype), size)
+    assert _same_arrays(empty, _scipy_csr([], [], np.zeros(0, dtype), size))
+
+
+@pytest.mark.parametrize("source", ["lattice", "prm"])
+def test_a_worlds_operators_are_scipys_arrays(source):
+    options = (
+        dict(grid_size=13, obstacles="cluttered")
+        if source == "lattice"
+        else dict(graph="prm", obstacles="cluttered", prm_nodes=90)
+    )
+    env = gym.make("SATGraph-v0", num_targets=2, line_of_sight=True, **options)
+    env.reset(seed=4)
+    world = env.unwrapped.world
+    graph, n = world.graph, world.graph.num_nodes
+    src, slot = np.nonzero(graph.neighbors >= 0)
+    dst = graph.neighbors[src, slot]
+    assert _same_arrays(graph.adjacency, _scipy_csr(src, dst, np.ones(len(src)), n))
+    mean = np.divide(1.0, graph.degree, out=np.zeros(n), where=graph.degree > 0)[src]
+    assert _same_arrays(graph.mean_adjacency, _scipy_csr(src, dst, mean, n))
+    stay = 1.0 - graph.degree / (graph.walk_degree + 1.0)
+    rows, cols = np.concatenate([src, np.arange(n)]), np.concatenate([dst, np.arange(n)])
+    moves = np.concatenate([np.full(len(src), 1.0 / (graph.walk_degree + 1.0)), stay])
+    assert _same_arrays(graph.transition, _scipy_csr(rows, cols, moves, n))
+    assert _same_arrays(graph.transition_t, graph.transition.T.tocsr())
+    view = world.fov_matrix
+    view_rows, view_cols = view.nonzero()
+    assert _same_arrays(view, _scipy_csr(view_rows, view_cols, np.ones(len(view_rows), bool), n))
+    assert _same_arrays(world._fov_float, view.astype(np.float64))

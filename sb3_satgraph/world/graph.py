@@ -13,9 +13,9 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
-import scipy.sparse as sp
 
 from sb3_satgraph.world import kernels
+from sb3_satgraph.world.sparse import csr_from_pairs, csr_with_values
 
 
 class Action(IntEnum):
@@ -189,17 +189,19 @@ class WorldGraph:
         self.edge_index = np.stack([src, dst]).astype(np.int64)
         self.num_edges = self.edge_index.shape[1]
 
-        ones = np.ones(self.num_edges)
-        self.adjacency = sp.csr_matrix((ones, (src, dst)), shape=(n, n))
+        self.adjacency = csr_from_pairs(src, dst, np.ones(self.num_edges), n)
         inv_degree = np.divide(1.0, self.degree, out=np.zeros(n), where=self.degree > 0)
-        self.mean_adjacency = sp.csr_matrix((inv_degree[src], (src, dst)), shape=(n, n))
+        # Row by row the same entries: the adjacency's order, each entry its row's 1 / d.
+        self.mean_adjacency = csr_with_values(
+            self.adjacency, np.repeat(inv_degree, np.diff(self.adjacency.indptr))
+        )
         stay = 1.0 - self.degree / (d + 1.0)
         rows = np.concatenate([src, np.arange(n)])
         cols = np.concatenate([dst, np.arange(n)])
         vals = np.concatenate([np.full(self.num_edges, 1.0 / (d + 1.0)), stay])
-        self.transition = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+        self.transition = csr_from_pairs(rows, cols, vals, n)
         # B @ T for a stack of row beliefs is computed as T^T @ B^T; keep T^T in CSR.
-        self.transition_t = self.transition.T.tocsr()
+        self.transition_t = csr_from_pairs(cols, rows, vals, n)
         if spacing is None:
             lengths = np.hypot(*(self.positions[dst] - self.positions[src]).T)
             spacing = float(np.median(lengths)) if len(lengths) else 1.0

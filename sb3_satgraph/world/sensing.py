@@ -14,6 +14,7 @@ import scipy.sparse as sp
 
 from sb3_satgraph.world.graph import LatticeGraph, WorldGraph
 from sb3_satgraph.world.limits import MAX_FOV_ENTRIES
+from sb3_satgraph.world.sparse import csr_from_pairs
 
 
 def _reach(sensor_range: float, resolution: float, grid_size: int) -> int:
@@ -121,9 +122,7 @@ def field_of_view(
     r = np.concatenate(rows)
     c = np.concatenate(cols)
     n = graph.num_nodes
-    fov = sp.csr_matrix((np.ones(len(r), dtype=bool), (r, c)), shape=(n, n))
-    fov.sort_indices()
-    return fov
+    return csr_from_pairs(r, c, np.ones(len(r), dtype=bool), n)
 
 
 def _graph_field_of_view(
@@ -149,6 +148,4 @@ def _graph_field_of_view(
     own = np.arange(n)
     r = np.concatenate([pairs[:, 0], pairs[:, 1], own])
     c = np.concatenate([pairs[:, 1], pairs[:, 0], own])
-    fov = sp.csr_matrix((np.ones(len(r), dtype=bool), (r, c)), shape=(n, n))
-    fov.sort_indices()
-    return fov
+    return csr_from_pairs(r, c, np.ones(len(r), dtype=bool), n)

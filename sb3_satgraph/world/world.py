@@ -20,6 +20,7 @@ from sb3_satgraph.world.maps import cluttered_map, empty_map
 from sb3_satgraph.world.motion import TargetMotion
 from sb3_satgraph.world.sensing import field_of_view
 from sb3_satgraph.world.sources import prm_graph
+from sb3_satgraph.world.sparse import csr_with_values
 
 #: Independent random streams of one episode, each spawned from the episode seed. The
 #: targets have their own stream (MODEL.md 3, common random numbers): whatever the robot
@@ -182,7 +183,7 @@ class SearchTrackWorld:
         self.t = 0
         # Dense look-up "is node b seen from node k" for small maps; CSR rows otherwise.
         self._fov_dense = self._fov.toarray() if n <= 4096 else None
-        self._fov_float = self._fov.astype(np.float64)
+        self._fov_float = csr_with_values(self._fov, np.ones(self._fov.nnz))
         self._beliefs_changed()
         #: What is known before the first sensing: the search map's total (reference of
         #: the entropy decrease rate) and the beliefs (the no-observation counterfactual).
