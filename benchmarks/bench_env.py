@@ -15,10 +15,12 @@ the single env (``gym.make``) with the same observation: ``--rounds`` rounds (3)
 single env and then the batched env at each B in turn, a ratio is one round's batched
 rate over that round's single rate, and the figures printed are the rounds' medians.
 All slots of the batched env start together and, on ``sat`` (no termination), end
-together every ``max_steps`` (800) array steps; a measurement that covers fewer episode
-ends than that rate implies is charged the missing resets at the time of a full reset of
-its slots, timed apart, so that every figure includes its resets as the single env's
-does.
+together every ``max_steps`` (800) array steps. A measurement runs at least that many
+array steps, so that it covers whole episodes as the single env's does (a step late in an
+episode, with more targets known, costs more than an early one); one that covers fewer
+episode ends than its steps imply is charged the missing resets at the time of a full
+reset of its slots, timed apart, so that every figure includes its resets as the single
+env's does.
 """
 
 from __future__ import annotations
@@ -64,6 +66,9 @@ def bench_batched(num_envs: int, array_steps: int, seed: int = 0, **options) -> 
     """Episode-steps per second, summed over the slots, of ``SATGraphVecEnv(num_envs,
     "SATGraph-v0", **options)`` under random valid actions, its resets included."""
     venv = SATGraphVecEnv(num_envs, env_id="SATGraph-v0", **options)
+    # Whole episodes, as the single env's figure covers: a step late in an episode, with
+    # more targets known, costs more than an early one.
+    array_steps = max(array_steps, venv.config.max_steps)
     venv.seed(seed)
     venv.reset()
     start = time.perf_counter()
