@@ -44,7 +44,7 @@ def target_xi(
     """
     if segments is None:
         return belief_entropies @ (beliefs > 0)
-    if kernels.available() and beliefs.dtype == np.float64:
+    if _kernels_take(beliefs):
         return kernels.target_xi(beliefs, belief_entropies, segments)
     return np.einsum("jk,jk->k", segments.spread(belief_entropies), beliefs > 0)
 
@@ -273,7 +273,7 @@ def update_segmented_beliefs(
             np.append(np.searchsorted(fov_nodes, segments.starts), len(fov_nodes))
         )
     view_starts = np.cumsum(view_counts) - view_counts
-    if kernels.available() and beliefs.dtype == np.float64 and beliefs.flags.c_contiguous:
+    if _kernels_take(beliefs) and beliefs.flags.c_contiguous:  # updated in place
         missed, total, terms, terms_after = kernels.miss_update(
             beliefs, known, is_detected, fov_nodes, view_counts, segments, p_detect, _LN2
         )
@@ -317,10 +317,14 @@ def update_segmented_beliefs(
     return changed, entropies
 
 
-def _kernels_take(beliefs: np.ndarray, view: sp.spmatrix) -> bool:
-    """Whether the C kernels compute the closed form below (world/kernels.py): built,
-    switched on, and the numpy path's float64."""
-    return kernels.available() and beliefs.dtype == np.float64 and view.dtype == np.float64
+def _kernels_take(beliefs: np.ndarray, view: sp.spmatrix | None = None) -> bool:
+    """Whether the C kernels compute what the numpy code here computes (world/kernels.py):
+    built, switched on, and the numpy path's float64 beliefs (and view)."""
+    return (
+        kernels.available()
+        and beliefs.dtype == np.float64
+        and (view is None or view.dtype == np.float64)
+    )
 
 
 def _kernel_expectations(

@@ -183,7 +183,7 @@ class SearchTrackWorld:
         self.t = 0
         # Dense look-up "is node b seen from node k" for small maps; CSR rows otherwise.
         self._fov_dense = self._fov.toarray() if n <= 4096 else None
-        self._fov_float = csr_with_values(self._fov, np.ones(self._fov.nnz))
+        self._fov_float = csr_with_values(self._fov, self._fov.data.astype(np.float64))
         self._beliefs_changed()
         #: What is known before the first sensing: the search map's total (reference of
         #: the entropy decrease rate) and the beliefs (the no-observation counterfactual).
